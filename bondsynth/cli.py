@@ -75,6 +75,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="points tried by the counterexample search (default 2000)")
     verify.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
     verify.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
+    syn = model_command("synthesize", "derive the controller the model's [control] table "
+                                      "asks for: each step's result, the control law and the "
+                                      "closed loop's passivity certificate")
+    syn.add_argument("--latex", action="store_true", help="print the control law as LaTeX")
+    syn.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
     models = sub.add_parser("models", help="list the embedded models",
                             description="list the embedded models")
     models.add_argument("--json", action="store_true", help="print one JSON object")
@@ -285,6 +290,31 @@ def _cmd_verify(args) -> int:
     return result.exit_status
 
 
+def _cmd_synthesize(args) -> int:
+    from synthesis import synthesize
+
+    graph = load_model(args.model)
+
+    def progress(message: str) -> None:
+        print(f"synthesize: {message}", file=sys.stderr, flush=True)
+
+    law = synthesize(graph, progress=None if args.quiet else progress)
+    if args.json:
+        print(json.dumps(law.to_dict(), indent=2))
+    elif args.latex:
+        print(law.to_latex())
+    else:
+        for record in law.steps:
+            print(f"== step {record.name} ({record.procedure})")
+            print(record.text)
+        print("== control law")
+        print(law.describe())
+        if law.certificate is not None:
+            print("== certificate")
+            print(law.certificate.describe())
+    return 0 if law.certificate_holds is not False else 1
+
+
 def _cmd_models(args) -> int:
     names = bondgraph.embedded_models()
     if args.json:
@@ -297,7 +327,8 @@ def _cmd_models(args) -> int:
 
 
 _COMMANDS = {"check": _cmd_check, "draw": _cmd_draw, "equations": _cmd_equations,
-             "inverse": _cmd_inverse, "verify": _cmd_verify, "models": _cmd_models}
+             "inverse": _cmd_inverse, "verify": _cmd_verify, "synthesize": _cmd_synthesize,
+             "models": _cmd_models}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

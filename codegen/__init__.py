@@ -1,7 +1,33 @@
-"""codegen — numbers and code: sympy → CasADi → C, compilation, closed-loop simulation.
+"""codegen — numbers and code: sympy → CasADi → C, compilation, loading.
 
-Depends on :mod:`bondgraph`, :mod:`synthesis`, casadi and numpy. Nothing is
-exported yet: code generation is a later stage of the pipeline.
+* :mod:`codegen.translate`: sympy expressions and matrices → named
+  ``casadi.Function`` of SX through an explicit table (:func:`to_casadi`,
+  :func:`sx_of`);
+* :mod:`codegen.cbuild`: C source and header without dynamic memory
+  (:func:`generate_c`), a shared library built with gcc (:func:`build_shared`)
+  and loaded with ctypes (:func:`load`) — three separate steps;
+* :mod:`codegen.errors`: ``CodegenError`` → ``UnsupportedExpression``,
+  ``BuildError``.
+
+Depends on :mod:`bondgraph`, :mod:`synthesis`, casadi and numpy.
+
+Examples
+--------
+>>> import sympy
+>>> from codegen import to_casadi
+>>> x = sympy.Symbol("x")
+>>> float(to_casadi([sympy.Abs(x)], [(x,)], name="absolute")(-2.5))
+2.5
 """
 
-__all__: list[str] = []
+from .cbuild import (CompiledFunction, FunctionInfo, GeneratedCode, build_shared,
+                     dynamic_memory_calls, generate_c, load)
+from .errors import BuildError, CodegenError, UnsupportedExpression
+from .translate import sx_of, to_casadi
+
+__all__ = [
+    "to_casadi", "sx_of",
+    "generate_c", "build_shared", "load", "dynamic_memory_calls",
+    "GeneratedCode", "FunctionInfo", "CompiledFunction",
+    "CodegenError", "UnsupportedExpression", "BuildError",
+]

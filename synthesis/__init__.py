@@ -16,7 +16,22 @@ The verifier (issue 4):
 * :mod:`synthesis.compose` — Lemma 1: certificates of parts → the whole;
 * :mod:`synthesis.verify` — :func:`verify_model`, what ``bondsynth verify`` calls.
 
-Control synthesis (issue 5, first procedures; no control section or command yet):
+Control synthesis (issue 5):
+
+* :mod:`synthesis.objective` — :func:`read_objective`, the ``[control]`` table;
+* :mod:`synthesis.pipeline` — :func:`synthesize`, the steps the file selects →
+  :class:`~synthesis.control_law.ControlLaw` (what ``bondsynth synthesize`` prints);
+* :mod:`synthesis.valve_coordination` — :func:`coordinate_through_valve`, Eq 25
+  through a passified valve (the sign-frozen inverse of the flow law, Eq 9);
+* :mod:`synthesis.flywheel` — :func:`flywheel_controller`, the intrinsically
+  passive controller with a fictitious flywheel (Eq 28–37, 41), mapped onto a
+  plant by :mod:`synthesis.implementation`;
+* :mod:`synthesis.locked` — :func:`locked_system_design`, the locked system made
+  identical to a desired 4th- or 2nd-order one through the valve (backhoe Eq 20–29, 33);
+* :mod:`synthesis.backstepping` — :func:`backstepping_shape_control`, the
+  shape system's backstepping law with force estimation (pneumatic seed Eq 34–42);
+* :mod:`synthesis.energy_tank` — :func:`energy_tank`, the tank with regular and
+  emergency modes (Eq 43–48), :func:`amplification_split` (Eq 16/17);
 
 * :mod:`synthesis.passification` — :func:`passify_valve`, the passification
   transform of a modulated-flow valve with a spool mass (Theorem 1 of Li &
@@ -33,6 +48,14 @@ Examples
 True
 """
 
+from .backstepping import (
+                            BacksteppingLaw,
+                            DefinitenessCondition,
+                            ValveCommands,
+                            backstepping_shape_control,
+                            definiteness_condition,
+                            valve_commands,
+)
 from .certificate import (
                             Counterexample,
                             DissipationTerm,
@@ -50,8 +73,24 @@ from .decomposition import (
                             passive_decomposition,
 )
 from .definite import PositiveSemidefinite, PSDProof, PSDResult, prove_psd
+from .energy_tank import EnergyTank, PowerAmplification, SignProof, amplification_split, energy_tank
 from .errors import CertificateError, SynthesisError
+from .flywheel import ControllerPort, FlywheelController, HapticDynamics, flywheel_controller
+from .control_law import (
+                            Command,
+                            ControlLaw,
+                            Definition,
+                            DerivativeEstimate,
+                            InternalState,
+                            Signal,
+                            StepRecord,
+)
+from .locked import DesiredLockedSystem, LockedSystemDesign, locked_system_design
+from .measurement import in_measured, measurement_map
+from .objective import PROCEDURES, ControlObjective, StepSpec, read_objective
 from .passification import PassifiedValve, passify_valve
+from .pipeline import synthesize
+from .valve_coordination import ValveCoordinationLaw, coordinate_through_valve
 from .passivity import System, verify_passivity
 from .signs import Nonnegative, nonincreasing_fact, prove_nonnegative, prove_nonpositive
 from .skew import (
@@ -83,4 +122,11 @@ __all__ = [
     "ElementPower", "VerifyResult", "verify_model",
     "PassifiedValve", "passify_valve", "CoordinationLaw", "coordination_law",
     "Body", "PassiveDecomposition", "passive_decomposition", "decompose_model", "model_inertia",
+    "Signal", "Definition", "InternalState", "DerivativeEstimate", "Command", "StepRecord",
+    "ControlLaw", "PROCEDURES", "StepSpec", "ControlObjective", "read_objective",
+    "measurement_map", "in_measured", "ValveCoordinationLaw", "coordinate_through_valve",
+    "synthesize", "DesiredLockedSystem", "LockedSystemDesign", "locked_system_design",
+    "BacksteppingLaw", "DefinitenessCondition", "ValveCommands",
+    "backstepping_shape_control", "definiteness_condition", "valve_commands", "EnergyTank",
+    "PowerAmplification", "SignProof", "amplification_split", "energy_tank", "ControllerPort", "FlywheelController", "HapticDynamics", "flywheel_controller",
 ]

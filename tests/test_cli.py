@@ -125,3 +125,34 @@ def test_no_traceback_by_default_in_a_real_process(tmp_path):
     res = subprocess.run([sys.executable, "-m", "bondsynth", "check", str(p)],
                          capture_output=True, text=True)
     assert res.returncode == 1 and "Traceback" not in res.stderr and res.stderr.startswith("error:")
+
+
+def test_synthesize_prints_steps_law_and_certificate(capsys):
+    """synthesize prints each step, the control law and the certificate, exit 0."""
+    code, out, err = run(capsys, "synthesize", "handwheel_servo_ram")
+    assert code == 0
+    assert "== step passify (passify_valve)" in out and "== step passive (flywheel)" in out
+    assert "passivity certificate: holds" in out and "== certificate" in out
+    assert "synthesize: step 'track' (coordination_law)" in err
+
+
+def test_synthesize_json_and_quiet(capsys):
+    """synthesize --json --quiet prints one JSON object and nothing on stderr."""
+    code, out, err = run(capsys, "synthesize", "handwheel_servo_ram", "--json", "--quiet")
+    data = json.loads(out)
+    assert code == 0 and err == ""
+    assert [c["name"] for c in data["commands"]] == ["tau_m", "push"]
+    assert data["certificate"]["holds"] is True and len(data["steps"]) == 3
+
+
+def test_synthesize_latex(capsys):
+    """synthesize --latex prints an aligned block."""
+    code, out, _ = run(capsys, "synthesize", "handwheel_servo_ram", "--latex", "--quiet")
+    assert code == 0 and out.startswith("\\begin{aligned}")
+
+
+def test_synthesize_without_objective_exits_1(capsys):
+    """A model without [control] steps: one error line naming the file, exit 1."""
+    code, out, err = run(capsys, "synthesize", "rlc_circuit")
+    assert code == 1 and out == ""
+    assert err.count("\n") == 1 and "rlc_circuit.toml" in err and "[control]" in err

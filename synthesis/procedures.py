@@ -1,0 +1,63 @@
+"""The procedures a ``[control]`` step may name: their options and their step functions.
+
+Each :class:`Procedure` pairs the option schema that
+:func:`synthesis.objective.read_objective` checks with the function that
+:func:`synthesis.pipeline.synthesize` runs. Option kinds (:data:`OPTION_KINDS`):
+``element`` (an element name), ``output`` (a declared output), ``name`` (a new
+identifier), ``expr`` (an expression over known names), ``gains`` (a list of
+expressions whose unknown bare names become new positive symbols), ``names``
+(a list of identifiers), ``number`` (positive), ``table`` (name → expression).
+
+Examples
+--------
+>>> sorted(PROCEDURES)[:2]
+['coordination_law', 'flywheel']
+>>> PROCEDURES["coordination_law"]["output"]
+('output', True)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any, Callable, Mapping
+
+from .implementation import flywheel_step
+from .steps import coordination_step, passify_step
+
+__all__ = ["OPTION_KINDS", "Procedure", "PROCEDURE_TABLE", "PROCEDURES"]
+
+OPTION_KINDS = ("element", "output", "name", "names", "expr", "gains", "number", "table")
+
+
+@dataclass(frozen=True)
+class Procedure:
+    """A synthesis procedure: its name, option schema (key → (kind, required)) and step."""
+
+    name: str
+    options: Mapping[str, tuple[str, bool]]
+    run: Callable[[Any, Any], Any]
+    summary: str = ""
+
+
+_ALL = (
+    Procedure("passify_valve", {
+        "valve": ("element", True), "B": ("expr", True), "A": ("expr", True),
+        "gamma_v": ("expr", True), "g2": ("expr", False), "command": ("name", False)},
+        passify_step, "passification transform of a valve (Theorem 1, Eq 17)"),
+    Procedure("coordination_law", {
+        "output": ("output", True), "inputs": ("names", True), "gains": ("gains", True)},
+        coordination_step, "impose linear error dynamics on a coordination output (Eq 18, 25)"),
+    Procedure("flywheel", {
+        "master_command": ("element", True), "storage_gain": ("expr", True),
+        "inertia": ("expr", True), "threshold": ("expr", True), "free": ("names", True),
+        "bounds": ("table", False), "margin": ("number", False),
+        "initial_error": ("expr", False)},
+        flywheel_step, "intrinsically passive implementation with a flywheel (Eq 28-41)"),
+)
+
+#: name → Procedure
+PROCEDURE_TABLE: Mapping[str, Procedure] = MappingProxyType({p.name: p for p in _ALL})
+#: name → option schema (what the model file may write in the step's table)
+PROCEDURES: Mapping[str, Mapping[str, tuple[str, bool]]] = MappingProxyType(
+    {p.name: MappingProxyType(dict(p.options)) for p in _ALL})
