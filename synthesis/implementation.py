@@ -70,7 +70,7 @@ def _master_junction(b, command: str):
     if g.element(junction).kind is not ElementKind.ONE:
         raise SynthesisError(f"{b.src}: master command '{command}' must be bonded to a "
                              f"1-junction (a common velocity); it is bonded to '{junction}'")
-    flow = b.eqs.bond_variables[f"f_{bond.name}"]
+    flow = b.eqs_src.bond_variables[f"f_{bond.name}"].xreplace(b.source_laws)
     return junction, flow
 
 
@@ -171,8 +171,9 @@ def flywheel_step(b, spec):
         raise SynthesisError(f"{b.src}: the master junction '{junction}' must carry exactly "
                              f"one operator port; found {len(op)}")
     supply = b.objective.supply if b.objective.supply is not None else next(
-        h for y, h in zip(b.eqs.outputs, b.eqs.output_map) if y.name == b.objective.supply_name)
-    s = supply.xreplace(b.mapping)
+        h for y, h in zip(b.eqs_src.outputs, b.eqs_src.output_map)
+        if y.name == b.objective.supply_name)
+    s = b.plant_expr(supply)
     op_sym, op_sign = op[0]
     rho = sympy.cancel(sympy.diff(s, op_sym) / (op_sign * vm))
     if rho.free_symbols - set(b.eqs.parameters):
@@ -183,7 +184,9 @@ def flywheel_step(b, spec):
     kappa = pv.power_scaling
     fm = next(u for u, _, el in sources if el.name == mc)
     fm_sign = next(sgn for _, sgn, el in sources if el.name == mc)
-    s_c = s - rho * master_power - s_valve
+    inertia_el = _inertia_at(b, junction)
+    others = _other_storages(b, {pv.spool, inertia_el.name})
+    s_c = s - rho * master_power - s_valve - sum(e * f for _, _, _, e, f in others)
     left = sympy.simplify(s_c + kappa * (pv.F_x * pv.x_v) + rho * fm_sign * fm * vm)
     if left != 0:
         raise SynthesisError(f"{b.src}: the supply rate does not split into the plant's parts "
@@ -236,7 +239,6 @@ def flywheel_step(b, spec):
     b.states.append(InternalState(fdot, fc.flywheel_acceleration, initial, "flywheel",
                                   fc.flywheel_inertia, "speed of the fictitious flywheel"))
     # corrected Eq 41
-    inertia_el = _inertia_at(b, junction)
     p = next(x for x in b.eqs.states if x.name == f"p_{inertia_el.name}")
     inertia = 1 / sympy.diff(inertia_el.energy.value, p, 2)
     load = {y: h for y, h in zip(b.eqs.outputs, b.eqs.output_map)
@@ -248,12 +250,37 @@ def flywheel_step(b, spec):
                    f"actual spool signs differ, {fc.storage_gain}*{coord.output_symbol} times the "
                    f"difference of the two rates of {coord.output_symbol} is left as a skew "
                    "defect (SEED_MATH, implementation subtleties)")
-    _certificate_parts(b, pv, fc, kappa, rho, vm, p, inertia_el, sources, supply, coord)
+    _certificate_parts(b, pv, fc, kappa, rho, vm, p, inertia_el, sources, supply, others)
     b.results["haptic"] = haptic.equation
     return fc
 
 
-def _certificate_parts(b, pv, fc, kappa, rho, vm, p, inertia_el, sources, supply, coord):
+def _other_storages(b, covered: set):
+    """(element, state, energy, effort, flow) of the one-port storages not in ``covered``.
+
+    Effort and flow are the element's bond variables in measured signals where
+    a measured output provides them (the power is into the element).
+    """
+    out = []
+    for el in b.graph.elements_of(ElementKind.I, ElementKind.C):
+        if el.name in covered:
+            continue
+        (bond,) = b.graph.bonds_at(el.name)
+        state = next(x for x in b.eqs.states if x.name in (f"p_{el.name}", f"q_{el.name}"))
+        sign = 1 if bond.head.element == el.name else -1
+        e = b.plant_expr(b.eqs_src.bond_variables[f"e_{bond.name}"])
+        f = b.plant_expr(b.eqs_src.bond_variables[f"f_{bond.name}"])
+        # the element's own share of the plant's stored energy (one-port: its state only)
+        energy = sympy.Add(*[t for t in sympy.Add.make_args(b.eqs.energy)
+                             if state in t.free_symbols])
+        if energy.free_symbols & (set(b.eqs.states) - {state}):
+            raise SynthesisError(f"{b.src}: the stored energy of '{el.name}' is coupled to "
+                                 "other states; the closed loop's certificate needs it separate")
+        out.append((el, state, energy, sign * e, f))
+    return out
+
+
+def _certificate_parts(b, pv, fc, kappa, rho, vm, p, inertia_el, sources, supply, others):
     E, fdot = fc.error, fc.flywheel_speed
     ctrl_inputs = tuple(sorted((fc.error_rate.free_symbols | fc.flywheel_acceleration.free_symbols)
                                - {E, fdot} - set(b.eqs.parameters) - set(fc.gains), key=str))
@@ -273,8 +300,21 @@ def _certificate_parts(b, pv, fc, kappa, rho, vm, p, inertia_el, sources, supply
                              f"{mres.reason}")
     b.parts += [("controller", res.certificate, kappa), ("master " + inertia_el.name,
                                                         mres.certificate, rho)]
+    storage_connections = {}
+    for el, state, energy, effort, flow in others:
+        # a C is driven by its flow, an I by its effort; the supply is the port power
+        driven_by_flow = el.kind is ElementKind.C
+        v = sympy.Symbol(f"{'flow' if driven_by_flow else 'effort'}_{el.name}", real=True)
+        conj = sympy.diff(energy, state)
+        part = verify_passivity(System((state,), (v,), sympy.Matrix([v])), energy,
+                                conj * v, samples=50)
+        if not part.holds:
+            raise SynthesisError(f"{b.src}: the storage element '{el.name}' is not certified "
+                                 f"lossless with supply {conj}*{v}: {part.reason}")
+        b.parts.append((f"storage {el.name}", part.certificate, sympy.Integer(1)))
+        storage_connections[v] = flow if driven_by_flow else effort
     vm_plant = sympy.diff(inertia_el.energy.value, p)
     fm = fc.master.command
-    b.connections = {pv.F_x: fc.slave_command.xreplace({vm: vm_plant}),
+    b.connections = {**storage_connections, pv.F_x: fc.slave_command.xreplace({vm: vm_plant}),
                      fm: fc.master_command.xreplace({vm: vm_plant}), vm: vm_plant}
-    b.closed_supply = supply.xreplace(b.mapping).xreplace({vm: vm_plant})
+    b.closed_supply = b.plant_expr(supply).xreplace({vm: vm_plant})

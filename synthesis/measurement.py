@@ -4,7 +4,9 @@ The derivations work in the plant's states and inputs (``p_joystick``,
 ``F_env``); a controller reads declared outputs (``qdot``, ``P_L``). A measured
 output whose expression is a nonzero parameter coefficient times one state or
 input, ``y = c·v``, lets every occurrence of ``v`` be replaced by ``y/c``; an
-output that *is* a state keeps it. What is left that no measured output
+output that *is* a state keeps it; an output ``y = c·w + r(x)`` that is linear
+in one exogenous input ``w`` (a load pressure that sums an environment force
+and a contact spring's force) replaces ``w`` by ``(y − r(x))/c``. What is left that no measured output
 covers is reported by name.
 
 Examples
@@ -55,15 +57,25 @@ def measurement_map(eqs: StateEquations, measured: Iterable[str]) -> dict:
         y, h = out_syms[name]
         free = h.free_symbols
         core = free & variables
-        if len(core) != 1 or not free - core <= params:
+        if len(core) == 1 and free - core <= params:
+            (v,) = core
+            c = sympy.cancel(h / v)
+            if c.free_symbols & variables or c == 0:
+                continue
+            if h == v and v.name == name:
+                continue
+            mapping.setdefault(v, y / c)
             continue
-        (v,) = core
-        c = sympy.cancel(h / v)
-        if c.free_symbols & variables or c == 0:
-            continue
-        if h == v and v.name == name:
-            continue
-        mapping.setdefault(v, y / c)
+        # y = c·w + rest(states) with w an input: w = (y − rest)/c
+        for w in [u for u in eqs.inputs if u in core and u not in mapping]:
+            c = sympy.diff(h, w)
+            if c == 0 or c.free_symbols & variables:
+                continue
+            rest = sympy.expand(h - c * w)
+            if w in rest.free_symbols:
+                continue
+            mapping[w] = (y - rest) / c
+            break
     return mapping
 
 

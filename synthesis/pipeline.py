@@ -61,6 +61,7 @@ class _Build:
     graph: BondGraph
     objective: ControlObjective
     eqs: StateEquations
+    eqs_src: StateEquations                               # every source its own symbol
     mapping: dict
     measured: dict
     src: str
@@ -76,6 +77,11 @@ class _Build:
     connections: dict = field(default_factory=dict)       # compose: input := expression
     closed_supply: Any = None                             # compose: the whole loop's supply
     results: dict = field(default_factory=dict)           # name -> symbolic result
+    source_laws: dict = field(default_factory=dict)       # source symbol -> law (measured)
+
+    def plant_expr(self, expr):
+        """A plant expression of ``eqs_src`` in measured signals (source laws substituted)."""
+        return expr.xreplace(self.source_laws).xreplace(self.mapping)
 
     def define(self, symbol, expr, description=""):
         if any(d.symbol == symbol for d in self.definitions):
@@ -136,10 +142,13 @@ def synthesize(graph: BondGraph, *, progress: Callable[[str], None] | None = Non
         raise SynthesisError(f"{src}: the model has no [control] table with 'steps'; declare "
                              "the control objective (see docs/model-format.md, 'Control')")
     say("deriving the plant's state equations")
-    eqs = derive_state_equations(graph, assign_causality(graph))
+    causality = assign_causality(graph)
+    eqs = derive_state_equations(graph, causality)
+    eqs_src = derive_state_equations(graph, causality, source_symbols=True)
     outs = {y.name: y for y in eqs.outputs}
     measured = {m: outs[m] for m in objective.measured}
-    b = _Build(graph, objective, eqs, measurement_map(eqs, objective.measured), measured, src)
+    b = _Build(graph, objective, eqs, eqs_src, measurement_map(eqs, objective.measured),
+               measured, src)
     for spec in objective.steps:
         say(f"step '{spec.name}' ({spec.procedure})")
         try:

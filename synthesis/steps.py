@@ -29,6 +29,7 @@ def passify_step(b, spec):
         raise SynthesisError(f"{b.src}: [control.{spec.name}] the passified valve "
                              f"'{pv.valve}' is not certified passive:\n{pv.describe()}")
     b.valves[pv.F_x.name] = pv
+    b.source_laws.update({u: pv.flow for u in b.eqs_src.inputs if u.name == pv.valve})
     w = pv.F_x - pv.A * pv.P_L
     b.estimates.append(DerivativeEstimate(pv.w_hat_dot, w, f"estimate of d/dt({w}) for "
                                           f"the passified valve '{pv.valve}' (Eq 17)"))
@@ -63,7 +64,7 @@ def coordination_step(b, spec):
                                  "kind")
         pv = b.valves[through[0]]
         law = coordinate_through_valve(b.graph, pv, output=o["output"], gains=o["gains"],
-                                       measured=b.objective.measured, equations=b.eqs)
+                                       measured=b.objective.measured, equations=b.eqs_src)
         b.define(law.output_symbol, law.output_expr, f"coordination output '{law.output}'")
         b.define(law.sigma, law.sigma_expr, "sign of the demanded valve flow (sgn(0) := +1)")
         b.define(law.flow_gain, law.flow_gain_expr,

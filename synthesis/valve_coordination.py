@@ -157,6 +157,11 @@ def coordinate_through_valve(graph: BondGraph, valve: PassifiedValve, *, output:
     measured : sequence of str, keyword-only
         Declared outputs the controller reads; the law is written in them.
     equations : StateEquations, keyword-only, optional
+        The plant's equations with every source as its own symbol
+        (``derive_state_equations(..., source_symbols=True)``); derived when not
+        given. The valve's symbol is replaced by its law in its own signals
+        (x_v and the load-pressure detector), so the rate of the output reads
+        the measured load pressure however the plant forms it.
 
     Returns
     -------
@@ -170,7 +175,8 @@ def coordinate_through_valve(graph: BondGraph, valve: PassifiedValve, *, output:
     src = graph.source or graph.name
     where = f"{src}: coordination of '{output}' through the valve '{valve.valve}'"
     if equations is None:
-        equations = derive_state_equations(graph, assign_causality(graph))
+        equations = derive_state_equations(graph, assign_causality(graph), source_symbols=True)
+    valve_law = {u: valve.flow for u in equations.inputs if u.name == valve.valve}
     gains = tuple(gains)
     if len(gains) != 1:
         raise SynthesisError(f"{where}: a passified valve's command sets the spool position, "
@@ -179,7 +185,7 @@ def coordinate_through_valve(graph: BondGraph, valve: PassifiedValve, *, output:
     (lam,) = gains
     mapping = measurement_map(equations, measured)
     y_plant = _output_expression(graph, equations, output)
-    rate_plant = _total_derivative(y_plant, equations)
+    rate_plant = _total_derivative(y_plant, equations).xreplace(valve_law)
     xv = valve.x_v
     p_spool = valve.p_spool
     if p_spool in rate_plant.free_symbols:

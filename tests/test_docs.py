@@ -37,3 +37,26 @@ def test_readme_equations_output_is_current(capsys):
     block = re.findall(r"```text\n(.*?)```", (ROOT / "README.md").read_text(), re.S)[0]
     assert main(["equations", str(ROOT / "models" / "mass_spring_damper.toml")]) == 0
     assert capsys.readouterr().out == block
+
+
+def test_control_example_is_the_first_seeds_objective():
+    """The format reference's [control] example is the first seed's (ranges aside)."""
+    import tomllib
+
+    block = next(b for b in toml_blocks(ROOT / "docs" / "model-format.md")
+                 if b.lstrip().startswith("[control]"))
+    shown = tomllib.loads(block)["control"]
+    shipped = {k: v for k, v in load_model("hydraulic_teleop_1dof").control.items()
+               if k != "ranges"}
+    strip = {name: {k: v for k, v in table.items() if k != "description"}
+             if isinstance(table, dict) else table for name, table in shipped.items()}
+    assert shown == strip
+
+
+def test_every_procedure_is_documented():
+    """Each procedure of the pipeline has a row in the format reference."""
+    from synthesis import PROCEDURES
+
+    text = (ROOT / "docs" / "model-format.md").read_text()
+    for name in PROCEDURES:
+        assert f"| `{name}` |" in text, name

@@ -271,3 +271,14 @@ def test_non_seed_flow_gain_is_its_own_valve_law():
     sig = next(d.symbol for d in L.definitions if str(d.symbol) == "sigma_servo")
     P = next(m.symbol for m in L.measured if str(m.symbol) == "P")
     assert equal(kbar, p["K_v"] * (1 - sig * P / p["P_s"]))
+
+
+def test_contact_variant_is_certified_with_the_ball_as_a_part():
+    """The tennis-ball file: the ball's spring is a certified part; its force enters the haptics."""
+    L = synthesize(load_model("hydraulic_teleop_1dof_contact"))
+    assert L.certificate_holds is True
+    assert "storage ball" in {p.name for p in L.certificate.parts}
+    haptic = L.result("haptic")
+    k_env = next(p.symbol for p in load_model("hydraulic_teleop_1dof_contact").parameters
+                 if p.name == "k_env")
+    assert haptic.rhs.has(k_env)
