@@ -29,7 +29,7 @@ may sit beside the steps.
 Examples
 --------
 >>> from bondgraph import load_model
->>> obj = read_objective(load_model("hydraulic_teleop_1dof"))
+>>> obj = read_objective(load_model("handwheel_servo_ram"))
 >>> obj.sample_rate, [s.procedure for s in obj.steps]
 (1000.0, ['passify_valve', 'coordination_law', 'flywheel'])
 """
