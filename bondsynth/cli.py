@@ -1,5 +1,6 @@
 """The ``bondsynth`` command: the outermost layer. Each subcommand calls one library
-function and prints its result; only this module prints.
+function and prints its result; only this module and the command modules it
+wires in (``cmd_*.py``, one per larger command) print.
 
 Exit status: 0 on success, 1 for an error in the model or the work (one line
 per problem on stderr, each naming the file and the element), 2 for a usage
@@ -80,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
                                       "closed loop's passivity certificate")
     syn.add_argument("--latex", action="store_true", help="print the control law as LaTeX")
     syn.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
+    from bondsynth import cmd_codegen
+
+    cmd_codegen.add_parser(sub)
     models = sub.add_parser("models", help="list the embedded models",
                             description="list the embedded models")
     models.add_argument("--json", action="store_true", help="print one JSON object")
@@ -336,7 +340,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return _COMMANDS[args.command](args)
+        handler = _COMMANDS.get(args.command) or args.handler
+        return handler(args)
     except ValidationError as exc:
         if args.traceback:
             raise

@@ -6,6 +6,13 @@
 * :mod:`codegen.cbuild`: C source and header without dynamic memory
   (:func:`generate_c`), a shared library built with gcc (:func:`build_shared`)
   and loaded with ctypes (:func:`load`) — three separate steps;
+* :mod:`codegen.controller`: the discretised, guarded controller step of a
+  control law as one CasADi Function (:func:`controller_function`) and its
+  high-precision sympy reference (:func:`reference_step`);
+* :mod:`codegen.artifacts`: the controller's files — C source, documented
+  header, example ``main.c``, ``Makefile``, ``manifest.json``
+  (:func:`write_controller`), built (:func:`build_controller`) and validated
+  against the reference (:func:`validate_controller`);
 * :mod:`codegen.errors`: ``CodegenError`` → ``UnsupportedExpression``,
   ``BuildError``.
 
@@ -22,6 +29,10 @@ Examples
 
 from .cbuild import (CompiledFunction, FunctionInfo, GeneratedCode, build_shared,
                      dynamic_memory_calls, generate_c, load)
+from .artifacts import (Artifacts, Validation, build_controller, validate_controller,
+                        write_controller)
+from .controller import (Channel, ControllerFunction, StepValues, controller_function,
+                         reference_step)
 from .errors import BuildError, CodegenError, UnsupportedExpression
 from .translate import sx_of, to_casadi
 
@@ -30,4 +41,6 @@ __all__ = [
     "generate_c", "build_shared", "load", "dynamic_memory_calls",
     "GeneratedCode", "FunctionInfo", "CompiledFunction",
     "CodegenError", "UnsupportedExpression", "BuildError",
+    "controller_function", "reference_step", "ControllerFunction", "StepValues", "Channel",
+    "write_controller", "build_controller", "validate_controller", "Artifacts", "Validation",
 ]
