@@ -81,9 +81,11 @@ def build_parser() -> argparse.ArgumentParser:
                                       "closed loop's passivity certificate")
     syn.add_argument("--latex", action="store_true", help="print the control law as LaTeX")
     syn.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
-    from bondsynth import cmd_codegen
+    from bondsynth import cmd_codegen, cmd_run, cmd_simulate
 
     cmd_codegen.add_parser(sub)
+    cmd_simulate.add_parser(sub)
+    cmd_run.add_parser(sub)
     models = sub.add_parser("models", help="list the embedded models",
                             description="list the embedded models")
     models.add_argument("--json", action="store_true", help="print one JSON object")
@@ -330,9 +332,24 @@ def _cmd_models(args) -> int:
     return 0
 
 
+def _cmd_simulate(args) -> int:
+    from bondsynth import cmd_simulate
+    from codegen.closed_loop import synthesized_controller
+    from synthesis import synthesize
+
+    def progress(message: str) -> None:
+        print(f"simulate: {message}", file=sys.stderr, flush=True)
+
+    def factory(graph):
+        law = synthesize(graph, progress=progress)
+        return synthesized_controller(law, graph, Path(args.output) / ".controller")
+
+    return cmd_simulate.run(args, controller_factory=factory)
+
+
 _COMMANDS = {"check": _cmd_check, "draw": _cmd_draw, "equations": _cmd_equations,
              "inverse": _cmd_inverse, "verify": _cmd_verify, "synthesize": _cmd_synthesize,
-             "models": _cmd_models}
+             "simulate": _cmd_simulate, "models": _cmd_models}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

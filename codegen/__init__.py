@@ -13,6 +13,16 @@
   header, example ``main.c``, ``Makefile``, ``manifest.json``
   (:func:`write_controller`), built (:func:`build_controller`) and validated
   against the reference (:func:`validate_controller`);
+* :mod:`codegen.plant`: the plant's RK4 step over a control period from the
+  bond graph's state equations (:func:`plant_from_graph`, :func:`plant_step`);
+* :mod:`codegen.scenario`: the ``[scenarios]`` of a model file (:func:`read_scenario`);
+* :mod:`codegen.simulate`: the closed loop — compiled controller under zero-order
+  hold, RK4 plant, both in one generated C loop (:func:`simulate` → :class:`Trajectory`);
+* :mod:`codegen.closed_loop`: the synthesized law's controller compiled and set up
+  for the simulation, with the certified storage for the passivity audit
+  (:func:`synthesized_controller`);
+* :mod:`codegen.metrics`, :mod:`codegen.plots`: coordination error, passivity
+  audit, agreement with a predicted law; CSV and PNG plots;
 * :mod:`codegen.errors`: ``CodegenError`` → ``UnsupportedExpression``,
   ``BuildError``.
 
@@ -33,7 +43,12 @@ from .artifacts import (Artifacts, Validation, build_controller, validate_contro
                         write_controller)
 from .controller import (Channel, ControllerFunction, StepValues, controller_function,
                          reference_step)
-from .errors import BuildError, CodegenError, UnsupportedExpression
+from .closed_loop import ControllerSetup, audit_storage, synthesized_controller
+from .errors import BuildError, CodegenError, ScenarioError, UnsupportedExpression
+from .metrics import Agreement, Metrics, agreement, compute_metrics, write_metrics
+from .plant import Plant, plant_from_graph, plant_measure, plant_step
+from .scenario import Scenario, default_scenarios, read_scenario
+from .simulate import Trajectory, compile_controller, simulate
 from .translate import sx_of, to_casadi
 
 __all__ = [
@@ -43,4 +58,8 @@ __all__ = [
     "CodegenError", "UnsupportedExpression", "BuildError",
     "controller_function", "reference_step", "ControllerFunction", "StepValues", "Channel",
     "write_controller", "build_controller", "validate_controller", "Artifacts", "Validation",
+    "ScenarioError", "Plant", "plant_from_graph", "plant_step", "plant_measure", "Scenario",
+    "read_scenario", "default_scenarios", "Trajectory", "simulate", "compile_controller",
+    "Metrics", "compute_metrics", "agreement", "Agreement", "write_metrics",
+    "ControllerSetup", "synthesized_controller", "audit_storage",
 ]

@@ -5,7 +5,8 @@ They extend the bondsynth exception tree of :mod:`bondgraph.errors`::
     BondGraphError
     └── CodegenError (ValueError)          code cannot be generated, built or loaded as asked
         ├── UnsupportedExpression          a sympy node has no entry in the translation table
-        └── BuildError (RuntimeError)      the C compiler failed (carries its stderr)
+        ├── BuildError (RuntimeError)      the C compiler failed (carries its stderr)
+        └── ScenarioError                  a [scenarios.<name>] table cannot be read
 
 Messages name the object (expression node, function, file), what was expected,
 what was found and the remedy.
@@ -28,7 +29,7 @@ from sympy.core.function import AppliedUndef
 
 from bondgraph.errors import BondGraphError
 
-__all__ = ["CodegenError", "UnsupportedExpression", "BuildError", "shorten"]
+__all__ = ["CodegenError", "UnsupportedExpression", "BuildError", "ScenarioError", "shorten"]
 
 #: Longest expression text quoted in a message.
 MAX_QUOTED = 120
@@ -119,3 +120,26 @@ class BuildError(CodegenError, RuntimeError):
         self.command = tuple(command)
         self.stderr = stderr
         self.returncode = returncode
+
+
+class ScenarioError(CodegenError):
+    """A simulation scenario (``[scenarios.<name>]`` of a model file) cannot be read.
+
+    Attributes
+    ----------
+    source : str or None
+        The model file.
+    scenario : str
+        The scenario's name.
+    key : str
+        The offending key (``"inputs.F_env"``, ``"duration"``), or ``""`` for
+        the table as a whole.
+    """
+
+    def __init__(self, message: str, *, source: str | None = None, scenario: str = "",
+                 key: str = ""):
+        where = f"scenario '{scenario}'" + (f", key '{key}'" if key else "")
+        super().__init__(f"{source or 'model'}: {where}: {message}")
+        self.source = source
+        self.scenario = scenario
+        self.key = key

@@ -252,6 +252,7 @@ def flywheel_step(b, spec):
                    "defect (SEED_MATH, implementation subtleties)")
     _certificate_parts(b, pv, fc, kappa, rho, vm, p, inertia_el, sources, supply, others)
     b.results["haptic"] = haptic.equation
+    b.results["haptic_command"] = sympy.Eq(sympy.Symbol(mc, real=True), haptic.command)
     return fc
 
 

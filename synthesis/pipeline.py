@@ -23,6 +23,10 @@ them, with their option schemas, is :data:`synthesis.procedures.PROCEDURE_TABLE`
     :mod:`synthesis.flywheel` — the intrinsically passive implementation
     with a fictitious flywheel (Eq 28–31, 37, 41), which also sets the
     master's command.
+``passive_decomposition``, ``shape_backstepping``, ``shape_energy_tank``
+    :mod:`synthesis.shape_steps` — master, virtual inertia and slave split into
+    locked and shape systems, the shape system's backstepping through the
+    actuators' force dynamics derived from the plant, and the energy tank.
 
 Examples
 --------

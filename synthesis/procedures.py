@@ -23,6 +23,7 @@ from types import MappingProxyType
 from typing import Any, Callable, Mapping
 
 from .implementation import flywheel_step
+from .shape_steps import backstepping_step, decomposition_step, energy_tank_step
 from .steps import coordination_step, passify_step
 
 __all__ = ["OPTION_KINDS", "Procedure", "PROCEDURE_TABLE", "PROCEDURES"]
@@ -54,6 +55,22 @@ _ALL = (
         "bounds": ("table", False), "margin": ("number", False),
         "initial_error": ("expr", False)},
         flywheel_step, "intrinsically passive implementation with a flywheel (Eq 28-41)"),
+    Procedure("passive_decomposition", {
+        "master": ("element", True), "slave": ("element", True),
+        "virtual_inertia": ("expr", True), "positions": ("names", True),
+        "actuators": ("names", True), "amplification": ("expr", True),
+        "split": ("expr", True)},
+        decomposition_step, "passive decomposition with a virtual inertia (Eq 15-24, 31)"),
+    Procedure("shape_backstepping", {
+        "commands": ("names", True), "K_p": ("expr", True), "K_d": ("expr", True),
+        "L_z": ("expr", True), "K_z": ("expr", True), "Lambda": ("expr", True),
+        "epsilon": ("expr", True), "newton_steps": ("number", False)},
+        backstepping_step, "backstepping of the shape system and valve commands (Eq 12-13, "
+        "27, 32-42)"),
+    Procedure("shape_energy_tank", {
+        "inertia": ("expr", True), "threshold": ("expr", True),
+        "initial_speed": ("expr", False)},
+        energy_tank_step, "energy tank with regular and emergency modes (Eq 43-48)"),
 )
 
 #: name → Procedure

@@ -1,0 +1,203 @@
+"""Files of a closed-loop run: PNG plots (matplotlib, no screen) and a CSV of the trajectory.
+
+The plots are drawn on a :class:`matplotlib.figure.Figure` with the Agg canvas
+directly (no ``pyplot``, no global backend switch, nothing shown), every axis
+labelled with its quantity and unit. Each file is written atomically
+(:func:`codegen.metrics.atomic_write_bytes`: a temporary file beside the
+target, then ``os.replace``).
+
+* :func:`plot_signals` — chosen signals against time, each optionally scaled
+  (e.g. the scaled master position ``alpha*q`` next to the slave position);
+* :func:`plot_error` — the coordination error, with the ±10% band of ``e(0)``;
+* :func:`plot_commands` — the controller's commands;
+* :func:`plot_passivity` — the audit ``S(t) + W(0)``, the storage ``W(t)`` and
+  the dissipated energy;
+* :func:`write_csv` — every column of the trajectory, a header row of names
+  (declared outputs by name, the others as ``<group>.<name>``: ``x.p_M``,
+  ``u.F``, ``y.x``, ``xc.xc0``) and one of units.
+
+Examples
+--------
+>>> import tempfile, pathlib, numpy as np
+>>> from types import MappingProxyType
+>>> from codegen.simulate import Trajectory
+>>> t = np.linspace(0.0, 1.0, 11)
+>>> z = lambda n: np.zeros((11, n))
+>>> run = Trajectory(model="m", scenario="s", engine="c", t=t, x=t[:, None], y=z(0),
+...                  u=z(0), w=z(0), xc=z(0), fault=z(0), outputs=z(0), integrals=z(0),
+...                  names=MappingProxyType({"x": ("q_K",)}),
+...                  units=MappingProxyType({"x": ("m",)}), period=0.1, substeps=10,
+...                  wall_time=0.001)
+>>> with tempfile.TemporaryDirectory() as tmp:
+...     path = write_csv(run, pathlib.Path(tmp) / "run.csv")
+...     print(path.read_text().splitlines()[:3])
+['t,x.q_K', 's,m', '0,0']
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from .errors import CodegenError
+from .metrics import atomic_write_bytes
+
+__all__ = ["plot_signals", "plot_error", "plot_commands", "plot_passivity", "write_csv"]
+
+_GROUPS = ("x", "y", "u", "w", "xc", "fault", "outputs", "integrals")
+
+
+def _unit_of(trajectory, name: str) -> str:
+    for g in _GROUPS:
+        names = trajectory.names.get(g, ())
+        if name in names:
+            units = trajectory.units.get(g, ())
+            i = names.index(name)
+            return units[i] if i < len(units) else ""
+    return ""
+
+
+def _save(fig: Figure, path) -> Path:
+    FigureCanvasAgg(fig)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=100)
+    return atomic_write_bytes(path, buffer.getvalue())
+
+
+def _figure(title: str):
+    fig = Figure(figsize=(8, 4.5), layout="constrained")
+    ax = fig.add_subplot()
+    ax.set_title(title)
+    ax.set_xlabel("time t [s]")
+    ax.grid(True, alpha=0.3)
+    return fig, ax
+
+
+def _label(quantity: str, unit: str) -> str:
+    return f"{quantity} [{unit}]" if unit else quantity
+
+
+def plot_signals(trajectory, names: Sequence[str], path: str | os.PathLike, *,
+                 scales: Mapping[str, float] | None = None, title: str | None = None,
+                 ylabel: str | None = None) -> Path:
+    """Plot signals of a trajectory against time into a PNG file.
+
+    Parameters
+    ----------
+    trajectory : Trajectory
+    names : sequence of str
+        Signals (outputs, states, commands, ...), plotted on one axis.
+    path : path
+        The PNG file.
+    scales : mapping of str to float, keyword-only, optional
+        A factor per signal (the legend shows it).
+    title, ylabel : str, keyword-only, optional
+        Default: the model and scenario; the first signal's unit.
+
+    Returns
+    -------
+    pathlib.Path
+
+    Raises
+    ------
+    CodegenError
+        A signal is not in the trajectory, or ``names`` is empty.
+    """
+    if not names:
+        raise CodegenError("plot_signals: no signals given; name at least one")
+    scales = dict(scales or {})
+    fig, ax = _figure(title or f"{trajectory.model} — {trajectory.scenario}")
+    units = []
+    for name in names:
+        factor = float(scales.get(name, 1.0))
+        label = name if factor == 1.0 else f"{factor:g}·{name}"
+        ax.plot(trajectory.t, factor * trajectory.column(name), label=label)
+        units.append(_unit_of(trajectory, name))
+    unit = units[0] if len(set(units)) == 1 else ", ".join(dict.fromkeys(u for u in units if u))
+    ax.set_ylabel(ylabel or _label("value", unit))
+    ax.legend(loc="best")
+    return _save(fig, path)
+
+
+def plot_error(trajectory, error: str, path: str | os.PathLike, *,
+               settle: float | None = None) -> Path:
+    """Plot the coordination error with the ±10% band of its initial value."""
+    e = trajectory.column(error, "outputs")
+    fig, ax = _figure(f"coordination error — {trajectory.model}, {trajectory.scenario}")
+    ax.plot(trajectory.t, e, label=error)
+    band = 0.1 * abs(float(e[0]))
+    if band > 0:
+        ax.axhline(band, color="grey", linestyle="--", linewidth=0.8, label="±10% of e(0)")
+        ax.axhline(-band, color="grey", linestyle="--", linewidth=0.8)
+    if settle:
+        ax.axvline(settle, color="black", linestyle=":", linewidth=0.8, label="settle")
+    ax.set_ylabel(_label(f"error {error}", _unit_of(trajectory, error)))
+    ax.legend(loc="best")
+    return _save(fig, path)
+
+
+def plot_commands(trajectory, path: str | os.PathLike, *,
+                  units: Mapping[str, str] | None = None) -> Path:
+    """Plot every command (one panel each) as the held staircase the plant sees."""
+    names = trajectory.names.get("u", ())
+    if not names:
+        raise CodegenError(f"trajectory of '{trajectory.model}' has no commands to plot")
+    fig = Figure(figsize=(8, 2.2 * len(names) + 1), layout="constrained")
+    axes = fig.subplots(len(names), 1, sharex=True, squeeze=False)[:, 0]
+    units = dict(units or {})
+    for ax, i, name in zip(axes, range(len(names)), names):
+        ax.step(trajectory.t, trajectory.u[:, i], where="post")
+        ax.set_ylabel(_label(name, units.get(name, _unit_of(trajectory, name))))
+        ax.grid(True, alpha=0.3)
+    axes[0].set_title(f"commands (zero-order hold) — {trajectory.model}, {trajectory.scenario}")
+    axes[-1].set_xlabel("time t [s]")
+    return _save(fig, path)
+
+
+def plot_passivity(trajectory, supplied: np.ndarray, storage: np.ndarray,
+                   path: str | os.PathLike) -> Path:
+    """Plot the passivity audit ``S(t) + W(0)``, the storage ``W(t)`` and ``D(t)``.
+
+    ``supplied`` is ``S(t) = ∫ s dt`` and ``storage`` is ``W(t)`` at the samples.
+    """
+    supplied = np.asarray(supplied, dtype=float)
+    storage = np.asarray(storage, dtype=float)
+    if supplied.shape != trajectory.t.shape or storage.shape != trajectory.t.shape:
+        raise CodegenError(f"plot_passivity: S has shape {supplied.shape} and W "
+                           f"{storage.shape}; expected {trajectory.t.shape}, one per sample")
+    fig, ax = _figure(f"passivity audit — {trajectory.model}, {trajectory.scenario}")
+    ax.plot(trajectory.t, supplied + storage[0], label="S(t) + W(0)  (≥ 0)")
+    ax.plot(trajectory.t, storage, label="W(t)")
+    ax.plot(trajectory.t, supplied - (storage - storage[0]), label="dissipated D(t)")
+    ax.axhline(0.0, color="black", linewidth=0.6)
+    ax.set_ylabel("energy [J]")
+    ax.legend(loc="best")
+    return _save(fig, path)
+
+
+def write_csv(trajectory, path: str | os.PathLike) -> Path:
+    """Write every column of a trajectory as CSV: a row of names, a row of units, the samples."""
+    names, units, columns = ["t"], ["s"], [trajectory.t]
+    for g in _GROUPS:
+        group_names = trajectory.names.get(g, ())
+        group_units = trajectory.units.get(g, ())
+        data = getattr(trajectory, g)
+        for i, n in enumerate(group_names):
+            names.append(n if g == "outputs" else f"{g}.{n}")
+            units.append(group_units[i] if i < len(group_units) else "")
+            columns.append(data[:, i])
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(names)
+    writer.writerow(units)
+    table = np.column_stack(columns)
+    for row in table:
+        writer.writerow([f"{v:.17g}" for v in row])
+    return atomic_write_bytes(path, buffer.getvalue().encode("utf-8"))

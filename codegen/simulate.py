@@ -1,0 +1,810 @@
+"""Closed-loop simulation: a sampled controller under zero-order hold on an RK4 plant.
+
+:func:`simulate` runs a controller with the step interface of
+:mod:`codegen.controller` — inputs ``y`` (measured signals), ``xc``
+(controller state), ``p`` (controller parameters), outputs ``u`` (commands),
+``xc_next``, ``fault`` (flags) — against the plant of the same bond graph
+(:mod:`codegen.plant`) in a scenario (:mod:`codegen.scenario`). Every control
+period T (``[control] sample_rate``, default 1 kHz), at ``t_k = k T``:
+
+1. ``y_k`` = the measured outputs at ``(x_k, u_{k-1}, t_k)``, plus seeded
+   Gaussian noise, then quantised: ``q·round(y/q)``;
+2. ``(u_k, xc_{k+1}, fault_k) = controller(y_k, xc_k, p_c)``;
+3. ``u_k`` is held while the plant takes ``n = plant_rate·T`` RK4 steps over
+   ``[t_k, t_k + T]``, the scenario's exogenous laws evaluated in every RK4
+   stage; time integrals of chosen outputs (the supply rate) are integrated
+   as extra RK4 states.
+
+The samples ``k = 0 .. N`` (``N = duration / T``) are recorded: states,
+measured signals, commands, exogenous inputs, controller states (before the
+update), fault flags and every declared output (at ``(x_k, u_k, t_k)``).
+
+Two engines run the same arithmetic:
+
+* ``"c"`` (default): the plant's RK4 step and measurement are generated as C
+  (:func:`codegen.cbuild.generate_c`) together with a loop function
+  ``<model>_simulate`` that calls the **compiled** controller through its
+  CasADi C API (a function pointer), writing into caller-provided arrays —
+  no ``malloc``, fixed-size work arrays on the stack. A ``casadi.Function``
+  controller is compiled first; a :class:`codegen.cbuild.CompiledFunction`
+  is used as loaded. The horizon runs in chunks of 10%, so ``progress`` is
+  called ten times.
+* ``"python"``: the same CasADi Functions called from a Python loop (slow; a
+  fallback without a C compiler, and an independent check of the C loop).
+
+The wall time of the loop (not of code generation) gives the real-time factor
+(simulated seconds per wall second); the loop's CPU time is reported too, as
+wall time on a shared machine includes time the process was not running.
+
+Structural preconditions: explicit state equations; a controller whose inputs
+are ``(y, xc, p)`` and outputs ``(u, xc_next, fault)``, dense column vectors;
+an integer number of plant steps per control period.
+
+Examples
+--------
+A proportional force on the mass–spring–damper, as a CasADi Function, from x = 1 cm:
+
+>>> import casadi as ca
+>>> from bondgraph import dump_model, load_model, loads_model
+>>> text = dump_model(load_model("mass_spring_damper")).replace('role = "operator"',
+...     'role = "command"') + '''
+... [scenarios.hold]
+... duration = 0.5
+... initial = { x = 0.01, q_K = 0.01 }
+... '''
+>>> graph = loads_model(text)
+>>> y, xc, p = ca.SX.sym("y", 1), ca.SX.sym("xc", 0), ca.SX.sym("p", 1)
+>>> law = ca.Function("p_step", [y, xc, p], [-p[0] * y[0], xc, ca.SX(0)],
+...                   ["y", "xc", "p"], ["u", "xc_next", "fault"])
+>>> run = simulate(graph, law, "hold", controller_parameters=[400.0], xc0=[],
+...                measured=["x"], engine="python")
+>>> run.x.shape, run.u.shape
+((501, 3), (501, 1))
+>>> float(run.u[0, 0])                        # -400 N/m * 0.01 m
+-4.0
+>>> bool(abs(run.column("x")).max() <= 0.01)
+True
+
+References
+----------
+Franklin, Powell & Workman, *Digital Control of Dynamic Systems*, ch. 4
+(sampled systems with zero-order hold); Hairer, Nørsett & Wanner, *Solving
+ODEs I*, sec. II.1 (RK4). The first seed's simulation set-up:
+``/work/shared/SEED_MATH.md``, "Numerical closed-loop simulation".
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Callable, Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from bondgraph import BondGraph
+
+from .cbuild import (CompiledFunction, GeneratedCode, build_shared, dynamic_memory_calls,
+                     generate_c, load)
+from .errors import CodegenError
+from .plant import Plant, parameter_vector, plant_from_graph, plant_measure, rk4_substep
+from .scenario import Scenario, initial_state, read_scenario, sampling, sensor_errors
+
+__all__ = ["Trajectory", "simulate", "compile_controller", "ENGINES", "DEFAULT_SAMPLE_RATE"]
+
+#: Controller rate when the model's ``[control]`` table gives none (Hz).
+DEFAULT_SAMPLE_RATE = 1000.0
+#: The simulation engines.
+ENGINES = ("c", "python")
+#: Number of chunks the horizon is run in (progress is reported after each).
+CHUNKS = 10
+
+_REAL_P = ctypes.POINTER(ctypes.c_double)
+_INT = ctypes.c_longlong
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """The samples of a closed-loop run (one row per control instant ``t_k = k T``).
+
+    Attributes
+    ----------
+    model, scenario, engine : str
+    t : numpy.ndarray, shape (N+1,)
+        Sample times (s).
+    x : numpy.ndarray, shape (N+1, n_x)
+        Plant states at ``t_k``.
+    y : numpy.ndarray, shape (N+1, n_y)
+        Measured signals given to the controller (with noise and quantisation).
+    u : numpy.ndarray, shape (N+1, n_u)
+        Commands computed at ``t_k`` and held over ``[t_k, t_k + T)``.
+    w : numpy.ndarray, shape (N+1, n_w)
+        Exogenous inputs at ``t_k``.
+    xc : numpy.ndarray, shape (N+1, n_xc)
+        Controller states at ``t_k`` (before the update).
+    fault : numpy.ndarray, shape (N+1, n_f)
+        The controller's fault flags.
+    outputs : numpy.ndarray, shape (N+1, n_z)
+        Every declared output at ``(x_k, u_k, t_k)``, without noise.
+    integrals : numpy.ndarray, shape (N+1, n_i)
+        ``∫_0^{t_k}`` of the outputs named in ``names["integrals"]`` (RK4).
+    names, units : mapping of str to tuple of str
+        Per array (``"x"``, ``"y"``, ``"u"``, ``"w"``, ``"xc"``, ``"fault"``,
+        ``"outputs"``, ``"integrals"``): the column names and units.
+    period : float
+        Control period T (s).
+    substeps : int
+        RK4 steps per period.
+    wall_time, cpu_time : float
+        Wall-clock and CPU seconds the loop took (code generation and
+        compilation excluded).
+    build_time : float
+        Seconds spent generating and compiling code.
+    """
+
+    model: str
+    scenario: str
+    engine: str
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    w: np.ndarray
+    xc: np.ndarray
+    fault: np.ndarray
+    outputs: np.ndarray
+    integrals: np.ndarray
+    names: Mapping[str, tuple[str, ...]]
+    units: Mapping[str, tuple[str, ...]]
+    period: float
+    substeps: int
+    wall_time: float
+    build_time: float = 0.0
+    cpu_time: float = 0.0
+
+    @property
+    def duration(self) -> float:
+        """Simulated time (s)."""
+        return float(self.t[-1] - self.t[0])
+
+    @property
+    def real_time_factor(self) -> float:
+        """Simulated seconds per wall-clock second of the loop (inf if too fast to time)."""
+        return self.duration / self.wall_time if self.wall_time > 0 else math.inf
+
+    @property
+    def cpu_real_time_factor(self) -> float:
+        """Simulated seconds per CPU second of the loop (inf if too fast to time)."""
+        return self.duration / self.cpu_time if self.cpu_time > 0 else math.inf
+
+    def column(self, name: str, group: str | None = None) -> np.ndarray:
+        """The samples of the signal ``name`` (searched in ``group``, or in every group).
+
+        Raises
+        ------
+        CodegenError
+            No such signal.
+        """
+        groups = [group] if group else ["outputs", "x", "u", "w", "xc", "y", "fault",
+                                        "integrals"]
+        for g in groups:
+            names = self.names.get(g, ())
+            if name in names:
+                return getattr(self, g)[:, names.index(name)]
+        known = sorted({n for g in groups for n in self.names.get(g, ())})
+        raise CodegenError(f"trajectory of '{self.model}' / '{self.scenario}': no signal "
+                           f"'{name}'; the signals are {', '.join(known)}")
+
+    def describe(self) -> str:
+        """A short text: what was simulated and how fast."""
+        return (f"'{self.model}' in scenario '{self.scenario}': {self.duration:g} s simulated, "
+                f"{len(self.t)} samples at {1 / self.period:g} Hz, {self.substeps} RK4 steps per "
+                f"period ({self.engine} engine); loop {self.wall_time:.3g} s, real-time factor "
+                f"{self.real_time_factor:.3g} (CPU: {self.cpu_real_time_factor:.3g})")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable form (arrays as nested lists)."""
+        out = {"model": self.model, "scenario": self.scenario, "engine": self.engine,
+               "period": self.period, "substeps": self.substeps, "wall_time": self.wall_time,
+               "cpu_time": self.cpu_time, "cpu_real_time_factor": self.cpu_real_time_factor,
+               "build_time": self.build_time, "real_time_factor": self.real_time_factor,
+               "names": {k: list(v) for k, v in self.names.items()},
+               "units": {k: list(v) for k, v in self.units.items()}}
+        for key in ("t", "x", "y", "u", "w", "xc", "fault", "outputs", "integrals"):
+            out[key] = getattr(self, key).tolist()
+        return out
+
+
+# --------------------------------------------------------------------------- controller
+@dataclass(frozen=True)
+class _Controller:
+    function: Any               # casadi.Function or CompiledFunction
+    n_y: int
+    n_xc: int
+    n_p: int
+    n_u: int
+    n_f: int
+
+
+def _shapes_of(controller) -> tuple[list, list]:
+    if isinstance(controller, ca.Function):
+        ins = [(int(controller.size1_in(i)), int(controller.size2_in(i)))
+               for i in range(controller.n_in())]
+        outs = [(int(controller.size1_out(i)), int(controller.size2_out(i)))
+                for i in range(controller.n_out())]
+        return ins, outs
+    if isinstance(controller, CompiledFunction):
+        return list(controller.input_shapes), list(controller.output_shapes)
+    raise CodegenError(f"controller {controller!r} is a {type(controller).__name__}; expected a "
+                       f"casadi.Function (y, xc, p) -> (u, xc_next, fault) or a "
+                       f"codegen.cbuild.CompiledFunction loaded from such a function")
+
+
+def _check_controller(controller) -> _Controller:
+    ins, outs = _shapes_of(controller)
+    name = controller.name() if isinstance(controller, ca.Function) else controller.name
+    if len(ins) != 3 or len(outs) != 3:
+        raise CodegenError(f"controller '{name}' has {len(ins)} inputs and {len(outs)} outputs; "
+                           f"expected (y, xc, p) -> (u, xc_next, fault)")
+    for shape in ins + outs:
+        if shape[1] != 1 and shape[0] * shape[1] != 0:
+            raise CodegenError(f"controller '{name}': shapes {ins} -> {outs}; expected column "
+                               f"vectors")
+    n = [r * c for r, c in ins + outs]
+    if n[1] != n[4]:
+        raise CodegenError(f"controller '{name}': xc has {n[1]} entries but xc_next {n[4]}; "
+                           f"they must match")
+    if isinstance(controller, ca.Function) and controller.has_free():
+        raise CodegenError(f"controller '{name}' has free variables; build it from its inputs only")
+    return _Controller(controller, n_y=n[0], n_xc=n[1], n_p=n[2], n_u=n[3], n_f=n[5])
+
+
+def compile_controller(function: ca.Function, directory: str | os.PathLike) -> CompiledFunction:
+    """Generate, build (unless already built from the same code) and load a controller.
+
+    Parameters
+    ----------
+    function : casadi.Function
+        ``(y, xc, p) -> (u, xc_next, fault)``.
+    directory : path
+        Where the C source and the library go.
+
+    Returns
+    -------
+    codegen.cbuild.CompiledFunction
+    """
+    _check_controller(function)
+    name = f"{function.name()}_sim"
+    code = generate_c(function, Path(directory), name=name)
+    library = _build_once(code)
+    info = code.function(function.name())
+    return load(library, info.name, info.n_in, info.n_out, info.sizes)
+
+
+def _build_once(code: GeneratedCode) -> Path:
+    target = code.directory / f"lib{code.name}-{code.sha256[:12]}.so"
+    if target.exists():
+        return target
+    return build_shared(code, output=target)
+
+
+# --------------------------------------------------------------------------- set-up
+@dataclass(frozen=True)
+class _Setup:
+    plant: Plant
+    scenario: Scenario
+    controller: _Controller
+    period: float
+    substeps: int
+    samples: int                       # N + 1
+    p_plant: np.ndarray
+    p_ctrl: np.ndarray
+    x0: np.ndarray
+    xc0: np.ndarray
+    measured_index: np.ndarray
+    noise: np.ndarray                  # (N+1, n_y)
+    quant: np.ndarray                  # (n_y,)
+    integrals: tuple[str, ...]
+    measured: tuple[str, ...]
+    state_names: tuple[str, ...]
+    fault_names: tuple[str, ...]
+
+
+def _setup(graph, controller, scenario, *, controller_parameters, xc0, measured, commands,
+           integrals, sample_rate, controller_state_names, plant) -> _Setup:
+    ctrl = _check_controller(controller)
+    where = graph.source or f"model '{graph.name}'"
+    if plant is None:
+        plant = plant_from_graph(graph, commands=commands)
+    elif commands is not None and tuple(commands) != plant.commands:
+        raise CodegenError(f"{where}: commands {list(commands)} differ from the plant's "
+                           f"{list(plant.commands)}")
+    if isinstance(scenario, str):
+        scenario = read_scenario(graph, scenario, plant)
+    if not isinstance(scenario, Scenario):
+        raise CodegenError(f"scenario {scenario!r}: expected a scenario name or a Scenario")
+    control = graph.control if isinstance(graph.control, Mapping) else {}
+    if measured is None:
+        measured = control.get("measured")
+        if measured is None:
+            raise CodegenError(f"{where}: no measured signals; pass measured=[...] (the "
+                               f"controller's y, in order) or declare [control] measured")
+    measured = tuple(str(m) for m in measured)
+    unknown = [m for m in measured if m not in plant.outputs]
+    if unknown:
+        raise CodegenError(f"{where}: measured signal(s) {', '.join(unknown)} are not declared "
+                           f"outputs; the outputs are {', '.join(plant.outputs)}")
+    if len(measured) != ctrl.n_y:
+        raise CodegenError(f"{where}: {len(measured)} measured signals {list(measured)} but the "
+                           f"controller's y has {ctrl.n_y} entries")
+    if len(plant.commands) != ctrl.n_u:
+        raise CodegenError(f"{where}: the plant has {len(plant.commands)} commands "
+                           f"{list(plant.commands)} but the controller's u has {ctrl.n_u}; "
+                           f"pass commands=[...] in the controller's order")
+    noise, quant = sensor_errors(scenario, measured, 0)
+    rate = float(sample_rate if sample_rate is not None
+                 else control.get("sample_rate", DEFAULT_SAMPLE_RATE))
+    if not rate > 0:
+        raise CodegenError(f"{where}: sample rate {rate!r} Hz; expected a positive number")
+    period = 1.0 / rate
+    substeps, steps = sampling(scenario, rate)
+    if integrals is None:
+        supply = control.get("supply")
+        integrals = (supply,) if isinstance(supply, str) and supply in plant.outputs else ()
+    integrals = tuple(str(i) for i in integrals)
+    p_plant = parameter_vector(plant, graph, dict(scenario.mismatch))
+    p_ctrl = np.asarray(controller_parameters, dtype=float).reshape(-1)
+    if p_ctrl.size != ctrl.n_p:
+        raise CodegenError(f"controller_parameters has {p_ctrl.size} values; the controller's p "
+                           f"has {ctrl.n_p}")
+    xc_init = np.asarray(xc0, dtype=float).reshape(-1)
+    if xc_init.size != ctrl.n_xc:
+        raise CodegenError(f"xc0 has {xc_init.size} values; the controller's xc has "
+                           f"{ctrl.n_xc}")
+    if not (np.all(np.isfinite(p_ctrl)) and np.all(np.isfinite(xc_init))):
+        raise CodegenError("controller_parameters and xc0 must be finite numbers")
+    names = tuple(controller_state_names) if controller_state_names is not None \
+        else tuple(f"xc{i}" for i in range(ctrl.n_xc))
+    if len(names) != ctrl.n_xc:
+        raise CodegenError(f"controller_state_names has {len(names)} names; xc has "
+                           f"{ctrl.n_xc} entries")
+    noise, quant = sensor_errors(scenario, measured, steps + 1)
+    return _Setup(plant=plant, scenario=scenario, controller=ctrl, period=period,
+                  substeps=substeps, samples=steps + 1, p_plant=p_plant, p_ctrl=p_ctrl,
+                  x0=initial_state(graph, plant, scenario, p_plant), xc0=xc_init,
+                  measured_index=np.array([plant.outputs.index(m) for m in measured],
+                                          dtype=np.int64),
+                  noise=noise, quant=quant, integrals=integrals, measured=measured,
+                  state_names=names, fault_names=tuple(f"fault{i}" for i in range(ctrl.n_f)))
+
+
+# --------------------------------------------------------------------------- engines
+@dataclass
+class _Buffers:
+    xa: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    w: np.ndarray
+    xc: np.ndarray
+    fault: np.ndarray
+    z: np.ndarray
+
+
+def _buffers(s: _Setup) -> _Buffers:
+    n = s.samples
+    nxa = len(s.plant.states) + len(s.integrals)
+    return _Buffers(xa=np.zeros((n, nxa)), y=np.zeros((n, len(s.measured))),
+                    u=np.zeros((n, s.controller.n_u)), w=np.zeros((n, len(s.plant.exogenous))),
+                    xc=np.zeros((n, s.controller.n_xc)), fault=np.zeros((n, s.controller.n_f)),
+                    z=np.zeros((n, len(s.plant.outputs))))
+
+
+def _fail(s: _Setup, k: int, what: str) -> CodegenError:
+    return CodegenError(f"scenario '{s.scenario.name}' of '{s.plant.model}': {what} at "
+                        f"t = {k * s.period:.6g} s (sample {k}); check the controller gains, "
+                        f"the initial state and the plant rate")
+
+
+def _python_loop(s: _Setup, progress) -> _Buffers:
+    plant = s.plant
+    step = rk4_substep(plant, exogenous=s.scenario.inputs, integrals=s.integrals)
+    measure = plant_measure(plant, exogenous=s.scenario.inputs)
+    ctrl = s.controller.function
+    b = _buffers(s)
+    nx = len(plant.states)
+    xa = np.concatenate([s.x0, np.zeros(len(s.integrals))])
+    xc = s.xc0.copy()
+    u = np.zeros(s.controller.n_u)
+    w_held = np.zeros(len(plant.exogenous))        # inputs without a law are 0
+    h = s.period / s.substeps
+    last = s.samples - 1
+    marks = _marks(s.samples)
+    for k in range(s.samples):
+        t = k * s.period
+        z = np.asarray(measure(xa[:nx], u, w_held, t, s.p_plant)[0]).reshape(-1)
+        y = _sensor(z[s.measured_index] + s.noise[k], s.quant)
+        out = ctrl(y, xc, s.p_ctrl)
+        u_new, xc_new, fault = (np.asarray(v, dtype=float).reshape(-1) for v in out)
+        if not (np.all(np.isfinite(u_new)) and np.all(np.isfinite(xc_new))):
+            raise _fail(s, k, "the controller returned a non-finite command or state")
+        zw = measure(xa[:nx], u_new, w_held, t, s.p_plant)
+        b.xa[k], b.y[k], b.u[k], b.xc[k], b.fault[k] = xa, y, u_new, xc, fault
+        b.z[k] = np.asarray(zw[0]).reshape(-1)
+        b.w[k] = np.asarray(zw[1]).reshape(-1)
+        xc, u = xc_new, u_new
+        if k < last:
+            for j in range(s.substeps):
+                xa = np.asarray(step(xa, u, w_held, t + j * h, s.p_plant, h)).reshape(-1)
+            if not np.all(np.isfinite(xa)):
+                raise _fail(s, k, "the plant state became non-finite")
+        if progress is not None and k + 1 in marks:
+            progress((k + 1) / s.samples)
+    return b
+
+
+def _sensor(y: np.ndarray, quant: np.ndarray) -> np.ndarray:
+    q = quant > 0
+    y = np.array(y, dtype=float)
+    y[q] = quant[q] * np.round(y[q] / quant[q])
+    return y
+
+
+def _marks(samples: int) -> set[int]:
+    return {max(1, round(samples * i / CHUNKS)) for i in range(1, CHUNKS + 1)}
+
+
+_LOOP = r"""
+/* ---- bondsynth: the closed-loop simulation loop (no dynamic memory) ---- */
+#define BS_NX {nx}
+#define BS_NXA {nxa}
+#define BS_NU {nu}
+#define BS_NW {nw}
+#define BS_NZ {nz}
+#define BS_NY {ny}
+#define BS_NXC {nxc}
+#define BS_NF {nf}
+#define BS_REMEASURE {remeasure}
+
+typedef int (*bs_casadi_fn)(const casadi_real** arg, casadi_real** res, casadi_int* iw,
+                            casadi_real* w, int mem);
+
+static int {p}_finite(const casadi_real* v, long long n) {{
+  long long i;
+  for (i = 0; i < n; ++i) if (!isfinite(v[i])) return 0;
+  return 1;
+}}
+
+static void {p}_copy(casadi_real* to, const casadi_real* from, long long n) {{
+  long long i;
+  for (i = 0; i < n; ++i) to[i] = from[i];
+}}
+
+/* Runs samples k0 .. k0+count-1 of the loop; returns the number completed and sets
+   *status: 0 done, 1 non-finite plant state, 2 controller failed, 3 plant function
+   failed, 4 non-finite controller output. xa, xc, u carry the state between calls. */
+CASADI_SYMBOL_EXPORT long long {p}_simulate(
+    bs_casadi_fn ctrl, const casadi_real** c_arg, casadi_real** c_res, casadi_int* c_iw,
+    casadi_real* c_w, int c_mem, const casadi_real* pc, const casadi_real* pp,
+    casadi_real* xa, casadi_real* xc, casadi_real* u,
+    long long k0, long long count, long long last, casadi_real period, long long substeps,
+    const casadi_real* noise, const casadi_real* quant, const long long* meas,
+    casadi_real* out_xa, casadi_real* out_y, casadi_real* out_u, casadi_real* out_w,
+    casadi_real* out_xc, casadi_real* out_fault, casadi_real* out_z, int* status) {{
+  const casadi_real* m_arg[{m_arg}];
+  casadi_real* m_res[{m_res}];
+  casadi_int m_iw[{m_iw}];
+  casadi_real m_w[{m_w}];
+  const casadi_real* s_arg[{s_arg}];
+  casadi_real* s_res[{s_res}];
+  casadi_int s_iw[{s_iw}];
+  casadi_real s_w[{s_w}];
+  casadi_real z[BS_NZ + 1], w[BS_NW + 1], y[BS_NY + 1], u_new[BS_NU + 1];
+  casadi_real xc_new[BS_NXC + 1], fault[BS_NF + 1], xa_next[BS_NXA + 1];
+  casadi_real w_held[BS_NW + 1] = {{0}};      /* exogenous inputs without a law are 0 */
+  casadi_real t, ts, h = period / (casadi_real)substeps;
+  long long j, i, s, k;
+  *status = 0;
+  for (j = 0; j < count; ++j) {{
+    k = k0 + j;
+    t = (casadi_real)k * period;
+    m_arg[0] = xa; m_arg[1] = u; m_arg[2] = w_held; m_arg[3] = &t; m_arg[4] = pp;
+    m_res[0] = z; m_res[1] = w;
+    if ({p}_measure(m_arg, m_res, m_iw, m_w, 0)) {{ *status = 3; return j; }}
+    for (i = 0; i < BS_NY; ++i) {{
+      casadi_real v = z[meas[i]] + noise[j * BS_NY + i];
+      if (quant[i] > 0) v = quant[i] * round(v / quant[i]);
+      y[i] = v;
+    }}
+    c_arg[0] = y; c_arg[1] = xc; c_arg[2] = pc;
+    c_res[0] = u_new; c_res[1] = xc_new; c_res[2] = fault;
+    if (ctrl(c_arg, c_res, c_iw, c_w, c_mem)) {{ *status = 2; return j; }}
+    if (!{p}_finite(u_new, BS_NU) || !{p}_finite(xc_new, BS_NXC)) {{ *status = 4; return j; }}
+    if (BS_REMEASURE) {{         /* some output or exogenous law depends on the command */
+      m_arg[1] = u_new;
+      if ({p}_measure(m_arg, m_res, m_iw, m_w, 0)) {{ *status = 3; return j; }}
+    }}
+    {p}_copy(out_xa + j * BS_NXA, xa, BS_NXA);
+    {p}_copy(out_y + j * BS_NY, y, BS_NY);
+    {p}_copy(out_u + j * BS_NU, u_new, BS_NU);
+    {p}_copy(out_w + j * BS_NW, w, BS_NW);
+    {p}_copy(out_xc + j * BS_NXC, xc, BS_NXC);
+    {p}_copy(out_fault + j * BS_NF, fault, BS_NF);
+    {p}_copy(out_z + j * BS_NZ, z, BS_NZ);
+    {p}_copy(xc, xc_new, BS_NXC);
+    {p}_copy(u, u_new, BS_NU);
+    if (k == last) continue;
+    for (s = 0; s < substeps; ++s) {{
+      ts = t + (casadi_real)s * h;
+      s_arg[0] = xa; s_arg[1] = u; s_arg[2] = w_held; s_arg[3] = &ts; s_arg[4] = pp;
+      s_arg[5] = &h;
+      s_res[0] = xa_next;
+      if ({p}_rk4(s_arg, s_res, s_iw, s_w, 0)) {{ *status = 3; return j; }}
+      {p}_copy(xa, xa_next, BS_NXA);
+    }}
+    if (!{p}_finite(xa, BS_NXA)) {{ *status = 1; return j + 1; }}
+  }}
+  return count;
+}}
+"""
+
+
+def _loop_source(s: _Setup, step: ca.Function, measure: ca.Function, prefix: str) -> str:
+    def sz(f, what):
+        return max(int(getattr(f, what)()), 1) + 1
+    plant = s.plant
+    return _LOOP.format(
+        p=prefix, remeasure=int(_depends_on_commands(s)),
+        nx=len(plant.states), nxa=len(plant.states) + len(s.integrals),
+        nu=s.controller.n_u, nw=len(plant.exogenous), nz=len(plant.outputs),
+        ny=len(s.measured), nxc=s.controller.n_xc, nf=s.controller.n_f,
+        m_arg=max(sz(measure, "sz_arg"), 6), m_res=max(sz(measure, "sz_res"), 3),
+        m_iw=sz(measure, "sz_iw"), m_w=sz(measure, "sz_w"),
+        s_arg=max(sz(step, "sz_arg"), 7), s_res=max(sz(step, "sz_res"), 2),
+        s_iw=sz(step, "sz_iw"), s_w=sz(step, "sz_w"))
+
+
+def _depends_on_commands(s: _Setup) -> bool:
+    """Whether an output or an exogenous law uses a command (then outputs are re-measured)."""
+    commands = {s.plant.symbol(c) for c in s.plant.commands}
+    exprs = list(s.plant.equations.output_map) + list(s.scenario.inputs.values())
+    return any(e.free_symbols & commands for e in exprs)
+
+
+class _NativeLoop:
+    """The generated plant + loop library and the controller's C entry point."""
+
+    def __init__(self, s: _Setup, directory: Path):
+        plant = s.plant
+        digest = hashlib.sha256(repr((plant.to_dict(), s.scenario.to_dict(), s.integrals,
+                                      s.controller.n_y, s.controller.n_xc, s.controller.n_u,
+                                      s.controller.n_f)).encode("utf-8")).hexdigest()[:10]
+        prefix = f"bs_{''.join(c if c.isalnum() else '_' for c in plant.model)}_{digest}"
+        step = rk4_substep(plant, exogenous=s.scenario.inputs, integrals=s.integrals,
+                           name=f"{prefix}_rk4")
+        measure = plant_measure(plant, exogenous=s.scenario.inputs, name=f"{prefix}_measure")
+        code = generate_c([step, measure], directory, name=prefix)
+        text = code.source.read_text(encoding="utf-8") + _loop_source(s, step, measure, prefix)
+        if dynamic_memory_calls(text):
+            raise CodegenError(f"{prefix}.c: the simulation loop calls "
+                               f"{', '.join(sorted(set(dynamic_memory_calls(text))))}; it must "
+                               f"not allocate memory")
+        code.source.write_text(text, encoding="utf-8")
+        sha = hashlib.sha256(text.encode("utf-8")).hexdigest()
+        code = GeneratedCode(name=code.name, directory=code.directory, source=code.source,
+                             header=code.header, functions=code.functions, sha256=sha)
+        self.library_path = _build_once(code)
+        library = ctypes.CDLL(str(self.library_path.resolve()))
+        fn = getattr(library, f"{prefix}_simulate")
+        fn.restype = _INT
+        fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                       _REAL_P, ctypes.c_int, _REAL_P, _REAL_P, _REAL_P, _REAL_P, _REAL_P,
+                       _INT, _INT, _INT, ctypes.c_double, _INT, _REAL_P, _REAL_P,
+                       ctypes.POINTER(_INT), _REAL_P, _REAL_P, _REAL_P, _REAL_P, _REAL_P,
+                       _REAL_P, _REAL_P, ctypes.POINTER(ctypes.c_int)]
+        self.fn = fn
+        self._library = library
+
+
+class _ControllerEntry:
+    """The controller's CasADi C API entry point, with its own work arrays and memory slot."""
+
+    def __init__(self, compiled: CompiledFunction):
+        library = ctypes.CDLL(str(Path(compiled.path).resolve()))
+        name = compiled.name
+        self.fn = ctypes.cast(getattr(library, name), ctypes.c_void_p)
+        work = getattr(library, f"{name}_work")
+        work.restype = ctypes.c_int
+        work.argtypes = [ctypes.POINTER(_INT)] * 4
+        sz = [_INT() for _ in range(4)]
+        if work(*[ctypes.byref(v) for v in sz]) != 0:
+            raise CodegenError(f"{compiled.path}: {name}_work failed")
+        sz_arg, sz_res, sz_iw, sz_w = (int(v.value) for v in sz)
+        self.arg = (_REAL_P * max(sz_arg, 3))()
+        self.res = (_REAL_P * max(sz_res, 3))()
+        self.iw = np.zeros(max(sz_iw, 1), dtype=np.longlong)
+        self.w = np.zeros(max(sz_w, 1))
+        incref, self._decref = getattr(library, f"{name}_incref"), \
+            getattr(library, f"{name}_decref")
+        checkout, self._release = getattr(library, f"{name}_checkout"), \
+            getattr(library, f"{name}_release")
+        incref.restype = self._decref.restype = self._release.restype = None
+        checkout.restype = ctypes.c_int
+        self._release.argtypes = [ctypes.c_int]
+        incref()
+        self.mem = int(checkout())
+        self._library = library
+
+    def close(self) -> None:
+        self._release(self.mem)
+        self._decref()
+
+
+def _ptr(a: np.ndarray):
+    return a.ctypes.data_as(_REAL_P)
+
+
+def _c_loop(s: _Setup, directory: Path, progress) -> tuple[_Buffers, tuple, float]:
+    started = time.perf_counter()
+    ctrl = s.controller.function
+    if isinstance(ctrl, ca.Function):
+        ctrl = compile_controller(ctrl, directory)
+    loop = _NativeLoop(s, directory)
+    entry = _ControllerEntry(ctrl)
+    build_time = time.perf_counter() - started
+    b = _buffers(s)
+    xa = np.ascontiguousarray(np.concatenate([s.x0, np.zeros(len(s.integrals))]))
+    xc = np.concatenate([s.xc0, [0.0]])
+    u = np.zeros(max(s.controller.n_u, 1))
+    p_ctrl = np.ascontiguousarray(np.concatenate([s.p_ctrl, [0.0]]))
+    p_plant = np.ascontiguousarray(np.concatenate([s.p_plant, [0.0]]))
+    noise = np.ascontiguousarray(s.noise)
+    quant = np.ascontiguousarray(np.concatenate([s.quant, [0.0]]))
+    meas = np.ascontiguousarray(np.concatenate([s.measured_index, [0]]).astype(np.int64))
+    status = ctypes.c_int(0)
+    bounds = sorted(_marks(s.samples))
+    start, wall, cpu = 0, 0.0, 0.0
+    try:
+        for stop in bounds:
+            count = stop - start
+            if count <= 0:
+                continue
+
+            def at(a):
+                return a[start:].ctypes.data_as(_REAL_P)
+            # the arguments are converted before the clock starts: their allocations may
+            # trigger Python's garbage collector, which is no part of the loop
+            args = (entry.fn, ctypes.cast(entry.arg, ctypes.c_void_p),
+                    ctypes.cast(entry.res, ctypes.c_void_p),
+                    entry.iw.ctypes.data_as(ctypes.c_void_p), _ptr(entry.w), entry.mem,
+                    _ptr(p_ctrl), _ptr(p_plant), _ptr(xa), _ptr(xc), _ptr(u),
+                    start, count, s.samples - 1, s.period, s.substeps,
+                    noise[start:].ctypes.data_as(_REAL_P), _ptr(quant),
+                    meas.ctypes.data_as(ctypes.POINTER(_INT)),
+                    at(b.xa), at(b.y), at(b.u), at(b.w), at(b.xc), at(b.fault), at(b.z),
+                    ctypes.byref(status))
+            t0, c0 = time.perf_counter(), time.process_time()
+            done = loop.fn(*args)
+            wall += time.perf_counter() - t0
+            cpu += time.process_time() - c0
+            if status.value:
+                what = {1: "the plant state became non-finite",
+                        2: "the controller's C function returned an error",
+                        3: "a plant function returned an error",
+                        4: "the controller returned a non-finite command or state"}
+                raise _fail(s, start + max(int(done) - (1 if status.value == 1 else 0), 0),
+                            what.get(status.value, f"status {status.value}"))
+            start = stop
+            if progress is not None:
+                progress(stop / s.samples)
+    finally:
+        entry.close()
+    return b, (wall, cpu), build_time
+
+
+# --------------------------------------------------------------------------- public API
+def simulate(graph: BondGraph, controller, scenario: str | Scenario, *,
+             controller_parameters: Sequence[float], xc0: Sequence[float],
+             measured: Sequence[str] | None = None, commands: Sequence[str] | None = None,
+             integrals: Sequence[str] | None = None, sample_rate: float | None = None,
+             controller_state_names: Sequence[str] | None = None, engine: str = "c",
+             build_dir: str | os.PathLike | None = None, plant: Plant | None = None,
+             progress: Callable[[float], None] | None = None) -> Trajectory:
+    """Simulate a sampled controller on the plant of ``graph`` in a scenario.
+
+    Parameters
+    ----------
+    graph : BondGraph
+        The machine (plant equations, scenarios, ``[control]`` defaults).
+    controller : casadi.Function or codegen.cbuild.CompiledFunction
+        ``(y, xc, p) -> (u, xc_next, fault)``, column vectors.
+    scenario : str or Scenario
+        A scenario name of ``graph`` or a read :class:`~codegen.scenario.Scenario`.
+    controller_parameters : sequence of float, keyword-only
+        The controller's ``p``.
+    xc0 : sequence of float, keyword-only
+        The controller's initial state.
+    measured : sequence of str, keyword-only, optional
+        Declared outputs forming ``y``, in order (default ``[control] measured``).
+    commands : sequence of str, keyword-only, optional
+        Plant inputs set by ``u``, in order (default: the command ports).
+    integrals : sequence of str, keyword-only, optional
+        Outputs integrated over time by RK4 (default: ``[control] supply`` if declared).
+    sample_rate : float, keyword-only, optional
+        Controller rate in Hz (default ``[control] sample_rate``, else 1000).
+    controller_state_names : sequence of str, keyword-only, optional
+        Names of the entries of ``xc`` (default ``xc0, xc1, ...``).
+    engine : {"c", "python"}, keyword-only
+        Compiled loop (default) or Python loop.
+    build_dir : path, keyword-only, optional
+        Where generated code and libraries go (reused when the code is
+        unchanged); default a temporary directory, removed afterwards.
+    plant : Plant, keyword-only, optional
+        An already built plant of ``graph`` (saves its derivation).
+    progress : callable, keyword-only, optional
+        Called with the fraction done (0..1] after each tenth of the run.
+
+    Returns
+    -------
+    Trajectory
+
+    Raises
+    ------
+    CodegenError
+        The controller's interface does not match (sizes, numbers of measured
+        signals or commands), the plant is implicit, the state or a command
+        becomes non-finite (the message gives the time).
+    ScenarioError
+        The scenario cannot be read, or its noise names an unmeasured signal.
+    """
+    if engine not in ENGINES:
+        raise CodegenError(f"engine {engine!r}; expected one of {', '.join(ENGINES)}")
+    s = _setup(graph, controller, scenario, controller_parameters=controller_parameters,
+               xc0=xc0, measured=measured, commands=commands, integrals=integrals,
+               sample_rate=sample_rate, controller_state_names=controller_state_names,
+               plant=plant)
+    if engine == "python":
+        t0, c0 = time.perf_counter(), time.process_time()
+        b = _python_loop(s, progress)
+        wall, build_time = (time.perf_counter() - t0, time.process_time() - c0), 0.0
+    elif build_dir is not None:
+        directory = Path(build_dir)
+        directory.mkdir(parents=True, exist_ok=True)
+        b, wall, build_time = _c_loop(s, directory, progress)
+    else:
+        with tempfile.TemporaryDirectory(prefix="bondsynth-sim-") as tmp:
+            b, wall, build_time = _c_loop(s, Path(tmp), progress)
+    return _trajectory(s, b, engine, wall, build_time)
+
+
+def _trajectory(s: _Setup, b: _Buffers, engine: str, wall: tuple[float, float],
+                build_time: float) -> Trajectory:
+    plant = s.plant
+    nx = len(plant.states)
+    units_of = dict(zip(plant.outputs, plant.output_units))
+    names = {"x": plant.states, "y": s.measured, "u": plant.commands, "w": plant.exogenous,
+             "xc": s.state_names, "fault": s.fault_names, "outputs": plant.outputs,
+             "integrals": tuple(f"int_{i}" for i in s.integrals)}
+    units = {"x": ("",) * nx, "y": tuple(units_of[m] for m in s.measured),
+             "u": ("",) * len(plant.commands), "w": ("",) * len(plant.exogenous),
+             "xc": ("",) * len(s.state_names), "fault": ("1",) * len(s.fault_names),
+             "outputs": plant.output_units,
+             "integrals": tuple(_times_s(units_of[i]) for i in s.integrals)}
+    return Trajectory(model=plant.model, scenario=s.scenario.name, engine=engine,
+                      t=np.arange(s.samples) * s.period, x=b.xa[:, :nx].copy(), y=b.y, u=b.u,
+                      w=b.w, xc=b.xc, fault=b.fault, outputs=b.z, integrals=b.xa[:, nx:].copy(),
+                      names=MappingProxyType({k: tuple(v) for k, v in names.items()}),
+                      units=MappingProxyType(units), period=s.period, substeps=s.substeps,
+                      wall_time=wall[0], cpu_time=wall[1], build_time=build_time)
+
+
+def _times_s(unit: str) -> str:
+    if unit == "W":
+        return "J"
+    return f"{unit}*s" if unit else "s"
