@@ -48,6 +48,16 @@ branch is taken, with the branch's earlier conditions false):
   positive integer powers, ``Abs``, ``sin``/``cos``/``tan``/``sinh``/``cosh``
   propagate it to a checked value).
 
+Cheap forms (the same values and flags, fewer operations in the C step): a
+divisor guard is ``d + (d == 0)``; the path-free ``non_finite`` checks are one
+test ``Σ v·z == 0`` (z a run-time zero: v·0 is NaN exactly when v is ±Inf or
+NaN); a product with several factors 1/dᵢⁿ is one division by the product of
+the guarded dᵢⁿ (rounding may differ from sequential division by a few ulps;
+in double, where that product overflows the quotient is 0, and where it
+underflows to 0 the quotient is non-finite and flagged — only for divisors
+beyond ~1e154 or below ~1e-154);
+repeated conditions are dropped and the flags are or-ed as balanced trees.
+
 A site is skipped when the sympy assumptions prove it safe for *every real
 value* of its free symbols (e.g. ``sqrt(Abs(z))``) — parameters are inputs, so
 their declared positivity is not relied on. The flags present are those with
@@ -62,8 +72,8 @@ Signs at zero: CasADi's ``sign(0) = 0``; the law's own ``Piecewise`` choices
 update uses sgn(0) := +1.
 
 Structural preconditions: every free symbol is a measured signal, a
-parameter, an internal state, a definition or an estimate; definitions do not
-use estimates; state kinds are ``"flywheel"`` or ``"integrator"``; initial
+parameter, an internal state, a definition or an estimate; a definition may
+use an estimate once everything the estimate differentiates is defined; state kinds are ``"flywheel"`` or ``"integrator"``; initial
 values depend on parameters only, and every parameter has a nominal value.
 
 :func:`reference_step` evaluates the same step from the sympy law with 50-digit
@@ -291,6 +301,29 @@ class _SX:
     le0 = staticmethod(lambda v: ca.le(v, 0))
     absgt1 = staticmethod(lambda v: ca.gt(ca.fabs(v), 1))
     and_ = staticmethod(lambda a, b: b if a is None else a if b is None else ca.logic_and(a, b))
+    #: ``1`` where the flag ``zero`` (0/1) is set, else ``v``: ``v + zero`` is exact (one op).
+    nonzero = staticmethod(lambda zero, v: v + zero)
+
+    @staticmethod
+    def all_finite(values: list):
+        """1 if every value is finite, else 0: Σ v·z == 0 with z = 0 built at run time.
+
+        v·0 is ±0 for a finite v and NaN for ±Inf or NaN; the sum is NaN as soon as
+        one term is. z = (a < 0) && !(a < 0) is 0 for every a (NaN included) but not
+        a constant CasADi or C may fold, so v·z is evaluated: two floating-point
+        operations per value instead of |v| <= DBL_MAX and a logical and.
+        """
+        zero = ca.logic_and(ca.lt(values[0], 0), ca.logic_not(ca.lt(values[0], 0)))
+        return ca.eq(_reduce(lambda a, c: a + c, [v * zero for v in values]), 0)
+
+    @staticmethod
+    def unique(conds: list) -> list:
+        """``conds`` without repeats of the same SX node."""
+        out: list = []
+        for c in conds:
+            if not any(ca.is_equal(c, d, 0) for d in out):
+                out.append(c)
+        return out
 
     @staticmethod
     def number(node):
@@ -330,6 +363,9 @@ class _Exact:
     le0 = staticmethod(lambda v: _known(v, lambda z: z <= 0))
     absgt1 = staticmethod(lambda v: v.is_finite is False or _known(v, lambda z: abs(z) > 1))
     and_ = staticmethod(lambda a, b: b if a is None else a if b is None else (a and b))
+    nonzero = staticmethod(lambda zero, v: sympy.Float(1, _DPS) if zero else v)
+    all_finite = staticmethod(lambda values: all(_Exact.finite(v) for v in values))
+    unique = staticmethod(list)
 
     @staticmethod
     def number(node):
@@ -353,6 +389,12 @@ def _is_number(node) -> bool:
     return isinstance(node, BooleanAtom) or (isinstance(node, sympy.Expr) and node.is_number)
 
 
+def _reciprocal(node) -> bool:
+    """Whether ``node`` is d^n with a negative integer n and a non-numeric base d."""
+    return bool(isinstance(node, sympy.Pow) and node.exp.is_Integer and node.exp.is_negative
+                and not _is_number(node.base))
+
+
 def _real(expr):
     """``expr`` with its free symbols replaced by real symbols without other assumptions."""
     return expr.xreplace({s: sympy.Dummy(real=True) for s in expr.free_symbols})
@@ -373,6 +415,7 @@ class _Walker:
         self.values = dict(values)
         self.memo: dict = {}
         self.sites: dict[str, list] = {}
+        self.finite: list = []           # values of the path-free non_finite sites
         self._seen: set = set()
 
     def site(self, flag: str, path, key, node, cond) -> None:
@@ -383,7 +426,13 @@ class _Walker:
         self.sites.setdefault(flag, []).append(self.b.and_(path, cond))
 
     def check_finite(self, value, path, key, node) -> None:
-        self.site("non_finite", path, key, ("finite", node), self.b.not_(self.b.finite(value)))
+        if path is not None:
+            self.site("non_finite", path, key, ("finite", node), self.b.not_(self.b.finite(value)))
+            return
+        token = ("non_finite", ("finite", node), key)
+        if token not in self._seen:
+            self._seen.add(token)
+            self.finite.append(value)
 
     def __call__(self, node, path=None, key=()):
         if isinstance(node, sympy.Symbol):
@@ -399,6 +448,8 @@ class _Walker:
             return self.memo[node]
         if isinstance(node, sympy.Piecewise):
             return self._piecewise(node, path, key)
+        if isinstance(node, sympy.Mul) and sum(map(_reciprocal, node.args)) > 1:
+            return self._quotient(node, path, key)
         args = [None if _is_number(a) else self(a, path, key) for a in node.args]
         if isinstance(node, sympy.Pow):
             return self._pow(node, args, path, key)
@@ -424,7 +475,29 @@ class _Walker:
         self.memo[node] = value
         return value
 
-    def _pow(self, node, args, path, key):
+    def _quotient(self, node, path, key):
+        """A product with several factors 1/d^n as one division by the product of the d^n.
+
+        The guards of each d are those of 1/d^n (``_pow``); one division instead of
+        several (the rounding differs from sequential division by a few ulps).
+        """
+        num, den = [], []
+        for a in node.args:
+            if _reciprocal(a):
+                den.append(self._pow(a, [self(a.args[0], path, key), None], path, key,
+                                     denominator=True))
+            elif not _is_number(a):
+                num.append(self(a, path, key))
+        if node in self.memo:
+            return self.memo[node]
+        coeff = [self.b.number(a) for a in node.args if _is_number(a)]
+        num = coeff + num
+        value = _reduce(lambda x, z: x * z, num) if num else self.b.const(1.0)
+        value = value / _reduce(lambda x, z: x * z, den)
+        self.memo[node] = value
+        return value
+
+    def _pow(self, node, args, path, key, *, denominator: bool = False):
         b = self.b
         base, exponent = node.args
         bv, ev = args
@@ -444,8 +517,16 @@ class _Walker:
                 neg = b.lt0(bv)
                 self.site("negative_sqrt", path, key, node, neg)
                 bad = neg if bad is None else b.or_(bad, neg)
-            if bad is not None:
+            if bad is not None and integer:    # only the zero test: bv + (bv == 0)
+                bv = b.nonzero(bad, bv)
+            elif bad is not None:
                 bv = b.select(bad, b.const(1.0 if negative else 0.0), bv)
+            if denominator:                     # the guarded d^n of a factor 1/d^n
+                mkey = ("denominator", node)
+                if mkey not in self.memo:
+                    self.memo[mkey] = b.apply(sympy.Pow(base, -exponent, evaluate=False),
+                                              [bv, None])
+                return self.memo[mkey]
         else:
             self.check_finite(bv, path, key, base)
             self.check_finite(ev, path, key, exponent)
@@ -486,13 +567,17 @@ class _Walker:
 # --------------------------------------------------------------------------- the step
 def _check_law(law) -> None:
     problems = []
-    estimates = {e.symbol for e in law.estimates}
+    estimates = {e.symbol: e for e in law.estimates}
+    later = {d.symbol for d in law.definitions}
     for d in law.definitions:
-        used = sorted(str(s) for s in d.expr.free_symbols & estimates)
-        if used:
-            problems.append(f"definition '{d.symbol}' uses the estimate(s) {', '.join(used)}; "
-                            f"estimates are computed after the definitions — use the estimate "
-                            f"in the commands or state laws only")
+        later.discard(d.symbol)
+        for sym in sorted(d.expr.free_symbols & set(estimates), key=str):
+            needs = estimates[sym].of.free_symbols & (later | {d.symbol})
+            if needs:
+                problems.append(f"definition '{d.symbol}' uses the estimate {sym} of "
+                                f"{estimates[sym].of}, which needs the later definition(s) "
+                                f"{', '.join(sorted(map(str, needs)))}; an estimate can only "
+                                f"be used after everything it differentiates is defined")
     for s in law.states:
         if s.kind not in ("flywheel", "integrator"):
             problems.append(f"internal state '{s.symbol}' has kind {s.kind!r}; expected "
@@ -518,20 +603,30 @@ def _step(law, backend, y, xc, p):
     values.update({s.symbol: v for s, v in zip(law.states, xc[:ns])})
     walk = _Walker(b, values)
     roots = []
+    period = b.const(float(law.sample_period))
+    initialised = b.not_(b.eq0(xc[-1]))
+    signals: dict = {}
+
+    def estimate(k, e):
+        # the backward difference of e.of, once everything it reads is available
+        w = walk(e.of)
+        rate = b.select(initialised, (w - xc[ns + k]) / period, b.const(0.0))
+        walk.values[e.symbol] = rate
+        signals[k] = w
+        roots.extend([(e.of, w), (e.symbol, rate)])
+
     for d in law.definitions:
+        for k, e in enumerate(law.estimates):
+            if k not in signals and e.symbol in d.expr.free_symbols:
+                estimate(k, e)
         v = walk(d.expr)
         walk.values[d.symbol] = v
         if not _is_boolean(d.expr):
             roots.append((d.symbol, v))
-    period = b.const(float(law.sample_period))
-    initialised = b.not_(b.eq0(xc[-1]))
-    signals = []
     for k, e in enumerate(law.estimates):
-        w = walk(e.of)
-        rate = b.select(initialised, (w - xc[ns + k]) / period, b.const(0.0))
-        walk.values[e.symbol] = rate
-        signals.append(w)
-        roots += [(e.of, w), (e.symbol, rate)]
+        if k not in signals:
+            estimate(k, e)
+    signals = [signals[k] for k in range(len(law.estimates))]
     next_states, low = [], None
     for s, x in zip(law.states, xc[:ns]):
         rate = walk(s.derivative)
@@ -561,18 +656,15 @@ def _step(law, backend, y, xc, p):
             if low is not None:
                 flags[name] = low
             continue
-        conds = walk.sites.get(name)
+        conds = b.unique(walk.sites.get(name, []))
+        if name == "non_finite" and walk.finite:
+            conds = [b.not_(b.all_finite(b.unique(walk.finite)))] + conds
         if conds:
-            total = conds[0]
-            for c in conds[1:]:
-                total = b.or_(total, c)
-            flags[name] = total
-    guards = sum(len(v) for v in walk.sites.values()) + (len(law.states) if low is not None
-                                                         else 0)
-    singular = None
-    for name in SINGULAR:
-        if name in flags:
-            singular = flags[name] if singular is None else b.or_(singular, flags[name])
+            flags[name] = _reduce(b.or_, conds)
+    guards = (sum(len(v) for v in walk.sites.values()) + len(walk.finite)
+              + (len(law.states) if low is not None else 0))
+    present = [flags[name] for name in SINGULAR if name in flags]
+    singular = _reduce(b.or_, present) if present else None
     if "flywheel_low" in flags and singular is not None:
         flags["flywheel_low"] = b.and_(flags["flywheel_low"], b.not_(singular))
     raw = next_states + signals + [b.const(1.0)]
@@ -582,6 +674,14 @@ def _step(law, backend, y, xc, p):
     u = [b.select(singular, zero, v) for v in commands]
     xn = [b.select(singular, old, new) for old, new in zip(xc, raw)]
     return u, xn, flags, guards
+
+
+def _reduce(op, items: list):
+    """``op`` over ``items`` as a balanced tree (short dependency chains in the C code)."""
+    while len(items) > 1:
+        items = [op(items[i], items[i + 1]) if i + 1 < len(items) else items[i]
+                 for i in range(0, len(items), 2)]
+    return items[0]
 
 
 def _channels(law):

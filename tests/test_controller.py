@@ -248,12 +248,23 @@ def test_sign_of_zero_is_zero():
     assert reference_step(law, [0.0], [0.0], [2.0]).u == (1.0,)
 
 
-def test_definition_using_an_estimate_is_refused():
-    """A definition reading an estimate is a structural error naming both."""
+def test_definition_using_an_estimate_of_a_measured_signal_is_a_backward_difference():
+    """A definition may read the estimate of a measured signal: (x_k - x_{k-1})/T."""
     w = sympy.Symbol("w", real=True)
-    law = _tiny_law(z, definitions=(Definition(z, w),),
+    law = _tiny_law(z, definitions=(Definition(z, 3 * w),),
                     estimates=(DerivativeEstimate(w, x),))
-    with pytest.raises(CodegenError, match="definition 'z' uses the estimate"):
+    ctl = controller_function(law)
+    first = ctl.step([0.2], list(ctl.initial_state), list(ctl.nominal_parameters))
+    second = ctl.step([0.5], list(first.xc_next), list(ctl.nominal_parameters))
+    assert second.u[0] == pytest.approx(3 * (0.5 - 0.2) / law.sample_period)
+
+
+def test_definition_using_an_estimate_of_itself_is_refused():
+    """A definition reading the estimate of a signal it defines is a structural error."""
+    w = sympy.Symbol("w", real=True)
+    law = _tiny_law(z, definitions=(Definition(z, w + x),),
+                    estimates=(DerivativeEstimate(w, z),))
+    with pytest.raises(CodegenError, match="definition 'z' uses the estimate w"):
         controller_function(law)
 
 
