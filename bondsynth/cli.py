@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Sequence
 
 import bondgraph
+from bondsynth import _args
 from bondgraph import BondGraph, BondGraphError, ValidationError, load_model
 
 __all__ = ["main", "build_parser", "summary"]
@@ -37,14 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     def model_command(name: str, help_text: str) -> argparse.ArgumentParser:
-        p = sub.add_parser(name, help=help_text, description=help_text)
-        p.add_argument("model", nargs="?", default=None, metavar="MODEL",
-                       help="model file or embedded model name "
-                            f"(default: {bondgraph.DEFAULT_MODEL})")
-        p.add_argument("--json", action="store_true", help="print one JSON object")
-        p.add_argument("--traceback", action="store_true", default=argparse.SUPPRESS,
-                       help=argparse.SUPPRESS)
-        return p
+        return _args.model_command(sub, name, help_text)
 
     model_command("check", "parse and validate a model, assign causality; print a one-screen "
                            "summary")

@@ -30,6 +30,8 @@ import argparse
 import json
 import sys
 
+from bondsynth._args import model_command
+
 __all__ = ["add_parser", "run"]
 
 
@@ -37,9 +39,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``codegen`` subcommand to an ``argparse`` subparsers object; return its parser."""
     text = ("generate the controller's C code (<name>.c, <name>.h, main.c, Makefile, "
             "manifest.json), build it and validate it against the symbolic law")
-    p = subparsers.add_parser("codegen", help=text, description=text)
-    p.add_argument("model", nargs="?", default=None, metavar="MODEL",
-                   help="model file or embedded model name (default: the embedded default)")
+    p = model_command(subparsers, "codegen", text)
     p.add_argument("-o", "--output", required=True, metavar="DIR",
                    help="directory to write the files into (created if missing)")
     p.add_argument("--force", action="store_true",
@@ -50,9 +50,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="random points of the validation (default 200)")
     p.add_argument("--seed", type=int, default=0, help="seed of the validation (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--traceback", action="store_true", default=argparse.SUPPRESS,
-                   help=argparse.SUPPRESS)
     p.set_defaults(handler=run)
     return p
 

@@ -22,8 +22,9 @@ import json
 import sys
 from pathlib import Path
 
-import bondgraph
 from bondgraph import load_model
+
+from bondsynth._args import model_command
 
 __all__ = ["add_parser", "run"]
 
@@ -32,19 +33,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``run`` subcommand."""
     text = ("the main job: check, derive, synthesize, verify, generate C, compile, validate, "
             "time and simulate every scenario; write DIR/report.md and print a summary")
-    p = subparsers.add_parser("run", help=text, description=text)
-    p.add_argument("model", nargs="?", default=None, metavar="MODEL",
-                   help=f"model file or embedded model name (default: {bondgraph.DEFAULT_MODEL})")
+    p = model_command(subparsers, "run", text)
     p.add_argument("-o", "--output", default=None, metavar="DIR",
                    help="output folder (default: out/<model>)")
     p.add_argument("--scenario", action="append", metavar="NAME",
                    help="scenario to simulate (repeat; default: all)")
     p.add_argument("--samples", type=int, default=50, metavar="N",
                    help="points for validating the compiled controller (default 50)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
-    p.add_argument("--traceback", action="store_true", default=argparse.SUPPRESS,
-                   help=argparse.SUPPRESS)
     p.set_defaults(handler=run)
     return p
 

@@ -34,6 +34,8 @@ from codegen.campaign import (SimulationReport, default_error_output,  # noqa: F
                               simulate_model)
 from codegen.closed_loop import ControllerSetup
 
+from bondsynth._args import model_command
+
 __all__ = ["ControllerSetup", "SimulationReport", "add_parser", "run", "simulate_model",
            "default_error_output"]
 
@@ -42,18 +44,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``simulate`` subcommand to an ``argparse`` subparsers object."""
     text = ("simulate the closed loop (compiled controller at its sample rate, RK4 plant) in "
             "the model's scenarios; write metrics.json, CSV and PNG plots")
-    p = subparsers.add_parser("simulate", help=text, description=text)
-    p.add_argument("model", nargs="?", default=None, metavar="MODEL",
-                   help=f"model file or embedded model name (default: {bondgraph.DEFAULT_MODEL})")
+    p = model_command(subparsers, "simulate", text)
     p.add_argument("--scenario", action="append", metavar="NAME",
                    help="scenario to run (repeat for several; default: all, in file order)")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     p.add_argument("--engine", choices=("c", "python"), default="c",
                    help="compiled simulation loop (default) or a Python loop")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
-    p.add_argument("--traceback", action="store_true", default=argparse.SUPPRESS,
-                   help=argparse.SUPPRESS)
     return p
 
 
