@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any, Callable, Mapping
 
+from .locked_steps import pair_decomposition_step, shape_coordination_step
 from .implementation import flywheel_step
 from .shape_steps import backstepping_step, decomposition_step, energy_tank_step
 from .steps import coordination_step, passify_step
@@ -42,6 +43,14 @@ class Procedure:
 
 
 _ALL = (
+    Procedure("pair_decomposition", {
+        "master": ("element", True), "slave": ("element", True), "outputs": ("names", True),
+        "power_scaling": ("expr", False)},
+        pair_decomposition_step, "master-slave passive decomposition (Eq 13-16)"),
+    Procedure("shape_coordination", {
+        "inputs": ("names", True), "stiffness": ("gains", True), "damping": ("gains", True)},
+        shape_coordination_step, "k-input shape law M_E E'' + C_E E' = -B_E E' - K_E E "
+        "(Eq 18/19)"),
     Procedure("passify_valve", {
         "valve": ("element", True), "B": ("expr", True), "A": ("expr", True),
         "gamma_v": ("expr", True), "g2": ("expr", False), "command": ("name", False)},
