@@ -36,15 +36,56 @@ probability 1 − ε (Schwartz–Zippel), a failure is exact.
 
 Examples
 --------
->>> from bondgraph import load_model
->>> d = pair_decomposition(load_model("backhoe_2dof"), master="joystick", slave="arm",
-...                        outputs=["E1", "E2"], power_scaling=sympy.Symbol("rho", positive=True))
->>> d.scaling
-Matrix([
-[alpha_1,       0],
-[      0, alpha_2]])
->>> d.verified
-'exact at 3 rational points: L^T M K = 0, M_E = K^T M K'
+Two masses coordinated by E = a·x_1 − x_2 (one axis):
+
+>>> from bondgraph import loads_model
+>>> g = loads_model('''
+... [model]
+... name = "two_masses"
+... [parameters]
+... m_1 = { value = 1.0, assume = ["positive"] }
+... m_2 = { value = 4.0, assume = ["positive"] }
+... a = { value = 2.0, assume = ["positive"] }
+... [elements.F_1]
+... kind = "Se"
+... [elements.F_2]
+... kind = "Se"
+... [elements.v_1]
+... kind = "1"
+... [elements.v_2]
+... kind = "1"
+... [elements.M_1]
+... kind = "I"
+... flow = "p_M_1/m_1"
+... [elements.M_2]
+... kind = "I"
+... flow = "p_M_2/m_2"
+... [elements.x_1]
+... kind = "Df"
+... at = "v_1"
+... integrate = true
+... [elements.x_2]
+... kind = "Df"
+... at = "v_2"
+... integrate = true
+... [[bonds]]
+... from = "F_1"
+... to = "v_1"
+... [[bonds]]
+... from = "v_1"
+... to = "M_1"
+... [[bonds]]
+... from = "F_2"
+... to = "v_2"
+... [[bonds]]
+... from = "v_2"
+... to = "M_2"
+... [outputs]
+... E = { expr = "a*x_1 - x_2" }
+... ''')
+>>> d = pair_decomposition(g, master="M_1", slave="M_2", outputs=["E"])
+>>> sympy.factor(d.M_L[0, 0])
+(a**2*m_2 + m_1)/a**2
 
 References
 ----------

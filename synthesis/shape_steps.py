@@ -49,17 +49,13 @@ Newton iterations from x (an approximation: ∂W/∂m then misses F_a(x̄)∂x̄
 Examples
 --------
 The steps are registered as procedures; a model selects them in ``[control]``
-(``bondsynth synthesize pneumatic_teleop_1dof`` runs all three):
+(the pneumatic teleoperator in ``models/`` runs all three):
 
 >>> from synthesis.procedures import PROCEDURES
 >>> sorted(PROCEDURE_NAMES)
 ['passive_decomposition', 'shape_backstepping', 'shape_energy_tank']
 >>> PROCEDURES["shape_backstepping"]["commands"]
 ('names', True)
->>> from bondgraph import load_model
->>> [s.procedure for s in __import__("synthesis").read_objective(
-...     load_model("pneumatic_teleop_1dof")).steps]
-['passive_decomposition', 'shape_backstepping', 'shape_energy_tank']
 
 References
 ----------
@@ -74,13 +70,15 @@ from dataclasses import dataclass, replace
 
 import sympy
 
-from bondgraph.elements import ElementKind, PortRole
-from bondgraph.parameters import parameter_values
+from bondgraph.elements import PortRole
 
 from .backstepping import BacksteppingLaw, backstepping_shape_control, valve_commands
 from .control_law import DerivativeEstimate, InternalState
 from .decomposition import PassiveDecomposition, model_inertia, passive_decomposition
 from .energy_tank import EnergyTank, PowerAmplification, amplification_split, energy_tank
+from ._shape_common import (_fail, _fresh, _initial, _junction, _latest, _output,
+                            _rate, _sources, _supply, _txt)
+from .actuator_model import ActuatorModel, actuator_model
 from .errors import SynthesisError
 from .measurement import in_measured
 from .signs import is_zero
@@ -94,16 +92,6 @@ PROCEDURE_NAMES = ("passive_decomposition", "shape_backstepping", "shape_energy_
 
 
 # -- result objects ------------------------------------------------------------------
-def _txt(val):
-    if isinstance(val, sympy.MatrixBase):
-        return [str(x) for x in val]
-    if isinstance(val, (tuple, list)):
-        return [_txt(x) for x in val]
-    if isinstance(val, sympy.Basic):
-        return str(val)
-    return val
-
-
 @dataclass(frozen=True)
 class ShapeDecomposition:
     """The decomposition of master, virtual inertia and slave with the amplification split.
@@ -177,79 +165,6 @@ class ShapeDecomposition:
 
 
 @dataclass(frozen=True)
-class ActuatorModel:
-    """An actuator's force dynamics Ḟ_a = −K_t ẋ + K_t γ_3 u, derived from the plant.
-
-    Expressions are in the plant's states (position ``position_state``, gas
-    contents ``gas_states``); ``to_measured`` rewrites them in measured signals.
-    Branch tuples are (u >= 0, u < 0).
-
-    Attributes
-    ----------
-    force_output, command : str
-    force, force_expr : sympy.Symbol, sympy.Expr
-        The measured output and F_a in the states.
-    position_state, position_copies, gas_states : sympy.Symbol, tuple, tuple
-    velocity : sympy.Expr
-        The body velocity in the states.
-    storage : sympy.Expr
-        H_a(x, m) with −∂H_a/∂x = F_a (C-field energies plus the constant sources' work).
-    K_t : sympy.Expr
-        −∂F_a/∂x at fixed gas content (tangent stiffness, Eq 13 corrected).
-    psi : tuple of tuple
-        Ψ_i per branch: ṁ_i = u Ψ_i.
-    gamma_1, gamma_3 : tuple of sympy.Expr
-        Per branch (Eq 12 with the corrected sign, Eq 13).
-    equilibrium : sympy.Expr or None
-        x̄(m) in closed form (None when Newton steps are used).
-    equilibrium_steps : tuple of (Symbol, Expr)
-        The Newton definitions (measured form) when no closed form exists.
-    to_measured : dict
-        State → measured expression.
-    verification : str
-    """
-
-    force_output: str
-    command: str
-    force: sympy.Symbol
-    force_expr: sympy.Expr
-    position_state: sympy.Symbol
-    position_copies: tuple
-    gas_states: tuple
-    velocity: sympy.Expr
-    storage: sympy.Expr
-    K_t: sympy.Expr
-    psi: tuple
-    gamma_1: tuple
-    gamma_3: tuple
-    equilibrium: sympy.Expr | None
-    equilibrium_steps: tuple
-    to_measured: dict
-    verification: str
-
-    def describe(self) -> str:
-        """The actuator model as text."""
-        xbar = (f"xbar = {self.equilibrium}" if self.equilibrium is not None else
-                f"xbar by {len(self.equilibrium_steps)} Newton steps from x (approximate)")
-        return "\n".join([
-            f"actuator {self.force_output} (command {self.command}): "
-            f"d/dt {self.force} = -K_t*v + K_t*gamma_3*{self.command}",
-            f"  K_t = {self.K_t}", f"  {xbar}",
-            f"  gamma_3 (u>=0) = {self.gamma_3[0]}", f"  gamma_3 (u<0) = {self.gamma_3[1]}",
-            f"  verified: {self.verification}"])
-
-    def to_dict(self) -> dict:
-        """JSON-serialisable form (expressions as text)."""
-        return {"force_output": self.force_output, "command": self.command,
-                "force_expr": str(self.force_expr), "K_t": str(self.K_t),
-                "storage": str(self.storage), "gamma_1": _txt(self.gamma_1),
-                "gamma_3": _txt(self.gamma_3), "psi": _txt(self.psi),
-                "equilibrium": None if self.equilibrium is None else str(self.equilibrium),
-                "equilibrium_steps": [[str(s), str(e)] for s, e in self.equilibrium_steps],
-                "verification": self.verification}
-
-
-@dataclass(frozen=True)
 class ShapeBackstepping:
     """The backstepping law of the shape system and the valve commands that realise it.
 
@@ -317,83 +232,6 @@ class ShapeEnergyTank:
 
 
 # -- helpers --------------------------------------------------------------------------
-def _fail(b, spec, message: str):
-    raise SynthesisError(f"{b.src}: [control.{spec.name}] {message}")
-
-
-def _fresh(b, spec, name: str) -> sympy.Symbol:
-    taken = ({p.name for p in b.graph.parameters} | {y.name for y in b.eqs.outputs}
-             | {s.name for s in b.eqs.states} | {u.name for u in b.eqs.inputs}
-             | {e.name for e in b.graph.elements} | {d.symbol.name for d in b.definitions}
-             | {s.symbol.name for s in b.states} | set(b.objective.new_symbols))
-    if name in taken:
-        _fail(b, spec, f"needs the name '{name}', which the model or an earlier step already "
-              "uses; rename the model's object")
-    return sympy.Symbol(name, real=True)
-
-
-def _other(bond, element: str) -> str:
-    return bond.head.element if bond.tail.element == element else bond.tail.element
-
-
-def _junction(b, spec, element: str) -> str:
-    bonds = b.graph.bonds_at(element)
-    if len(bonds) != 1 or b.graph.element(_other(bonds[0], element)).kind is not ElementKind.ONE:
-        _fail(b, spec, f"the body '{element}' must be bonded once, to a 1-junction (its "
-              "velocity)")
-    return _other(bonds[0], element)
-
-
-def _sources(b, junction: str):
-    """(input symbol, sign) of the effort sources without a value at ``junction``."""
-    inputs = {u.name: u for u in b.eqs.inputs}
-    out = []
-    for bond in b.graph.bonds_at(junction):
-        other = _other(bond, junction)
-        if b.graph.element(other).kind is ElementKind.SE and other in inputs:
-            out.append((inputs[other], 1 if bond.head.element == junction else -1))
-    return out
-
-
-def _output(b, spec, name: str, key: str):
-    if name not in b.measured:
-        _fail(b, spec, f"{key}: '{name}' is not a measured output; list it in "
-              "[control].measured")
-    i = [y.name for y in b.eqs.outputs].index(name)
-    return b.measured[name], b.eqs.output_map[i]
-
-
-def _rate(b, expr):
-    """d/dt expr along the plant's state equations."""
-    return sum((sympy.diff(expr, x) * r for x, r in zip(b.eqs.states, b.eqs.rhs)
-                if expr.has(x)), sympy.Integer(0))
-
-
-def _initial(b, state: sympy.Symbol):
-    for el in b.graph.elements:
-        for port, e in dict(getattr(el, "initial", {}) or {}).items():
-            if el.state_name(port if el.kind.is_field else "") == state.name:
-                return e.value
-    return None
-
-
-def _latest(b, kind):
-    return next((r for r in reversed(list(b.laws.values())) if isinstance(r, kind)), None)
-
-
-def _values(b) -> dict:
-    vals = parameter_values(b.graph)
-    return {p.symbol: sympy.Float(vals[p.name]) for p in b.graph.parameters if p.name in vals}
-
-
-def _supply(b):
-    if b.objective.supply is not None:
-        return b.objective.supply
-    return next(h for y, h in zip(b.eqs.outputs, b.eqs.output_map)
-                if y.name == b.objective.supply_name)
-
-
-# -- step 1: decomposition ---------------------------------------------------------------
 def decomposition_step(b, spec):
     """The ``passive_decomposition`` procedure on the pipeline's build state ``b``."""
     o = spec.options
@@ -512,238 +350,6 @@ def decomposition_step(b, spec):
 
 
 # -- step 2: the actuators and the backstepping law ---------------------------------------
-def _field_of(b, state: sympy.Symbol):
-    for el in b.graph.elements:
-        if el.kind is ElementKind.C_FIELD and state.name in el.state_names():
-            return el
-    return None
-
-
-def _branch(expr, u: sympy.Symbol, sign: int, d: sympy.Symbol):
-    """expr with the command u = sign*d (d > 0): the Piecewise picks the branch of sgn u."""
-    return expr.xreplace({u: sign * d})
-
-
-def _inverse_gas(b, spec, m, pos, copies, what):
-    """m from a measured output (taken > 0: an absolute pressure) and the position.
-
-    Returns (solution, how it was checked). The candidate of ``solve`` is
-    substituted back: exactly when simplify shows it, otherwise at the nominal
-    parameter values on a 3 × 3 grid of output and position values (relative
-    residual < 1e-9), which is stated.
-    """
-    allowed = {m, pos}
-    vals = _values(b)
-    for name, sym in b.measured.items():
-        h = b.eqs.output_map[[y.name for y in b.eqs.outputs].index(name)]
-        h = h.xreplace({c: pos for c in copies})
-        states = h.free_symbols & set(b.eqs.states)
-        if not (m in states and states <= allowed):
-            continue
-        y = sympy.Dummy(name, positive=True)
-        sols = sympy.solve(sympy.Eq(y, h), m, check=False, simplify=False)
-        if len(sols) != 1:
-            continue
-        sol = sympy.simplify(sols[0])
-        residual = h.xreplace({m: sol}) - y
-        if sympy.simplify(residual) == 0:
-            return sol.xreplace({y: sym}), f"{m} from {name}: exact"
-        x0 = _initial(b, pos)
-        x0 = float(x0.xreplace(vals)) if x0 is not None else 0.0
-        ok = True
-        for yv in (0.5, 1.0, 2.0):
-            for xv in (0.5 * x0, x0, 1.5 * x0):
-                y_ref = h.xreplace({m: _initial(b, m)}).xreplace({pos: x0}).xreplace(vals)
-                point = {y: yv * y_ref, pos: sympy.Float(xv)}
-                r = complex(sympy.N(residual.xreplace(point).xreplace(vals)))
-                ok = ok and abs(r) < 1e-9 * abs(complex(sympy.N(point[y])))
-        if ok:
-            return sol.xreplace({y: sym}), (f"{m} from {name}: substituted back, zero at the "
-                                             "nominal parameters on a 3x3 grid (numeric)")
-    _fail(b, spec, f"the gas content {m} of {what} is not recoverable from a measured output "
-          "(a chamber pressure) and the position; measure one")
-
-
-def _equilibrium_root(b, spec, F, pos, gas, energies, what):
-    """The closed-form root x̄ of F(x̄, m) = 0 selected at the nominal initial state, or None."""
-    y = sympy.Dummy("xbar", real=True)
-    num = sympy.numer(sympy.together(F.xreplace({pos: y})))
-    if not num.is_polynomial(y) or sympy.degree(num, y) > 4:
-        return None                 # no closed form sought beyond a quartic in xbar
-    try:
-        roots = sympy.solve(num, y, check=False, simplify=False)
-    except NotImplementedError:
-        return None
-    if not roots:
-        return None
-    vals = _values(b)
-    point = {s: _initial(b, s) for s in gas + (pos,)}
-    if any(v is None for v in point.values()):
-        return None
-    point = {s: v.xreplace(vals) for s, v in point.items()}
-    good = []
-    for r in roots:
-        rv = r.xreplace(point).xreplace(vals)
-        rv = sympy.N(rv)
-        if not rv.is_real:
-            continue
-        ok = all(sympy.N(h.xreplace({pos: rv}).xreplace(point).xreplace(vals)).is_real
-                 for h in energies)
-        if ok:
-            good.append(r)
-    if len(good) != 1:
-        _fail(b, spec, f"the equilibrium of {what} has {len(good)} admissible closed-form roots "
-              "at the nominal initial state; expected one")
-    return good[0]
-
-
-def actuator_model(b, spec, *, force_output: str, command: str, velocity,
-                   newton_steps: int | None = None, prefix: str = "") -> ActuatorModel:
-    """An actuator's Ḟ_a = −K_t ẋ + K_t γ_3 u with γ_1, γ_3, from the plant (Eq 12, 13).
-
-    Parameters
-    ----------
-    b, spec
-        The pipeline's build state and the calling step.
-    force_output : str
-        A measured output: the actuator's force, a function of C-field states.
-    command : str
-        The plant input that modulates the gas flows.
-    velocity : sympy.Expr
-        The body velocity in the plant's states (the rate of the position copies).
-    newton_steps : int, optional
-        Newton iterations for x̄ when sympy finds no closed-form root.
-    prefix : str
-        Name stem of the Newton definitions.
-
-    Returns
-    -------
-    ActuatorModel
-
-    Raises
-    ------
-    SynthesisError
-        A force that depends on something else than position copies and gas
-        contents, copies with different initial values, a gas rate not linear in
-        the command on each branch, a storage whose x-derivative is not −F_a up to
-        a constant, an unmeasurable gas content, or no closed form for x̄ and no
-        ``newton_steps``.
-    """
-    what = f"actuator '{force_output}'"
-    Fs, F_a = _output(b, spec, force_output, "actuators")
-    u = next((x for x in b.eqs.inputs if x.name == command), None)
-    if u is None:
-        _fail(b, spec, f"commands: '{command}' is not an input of the plant")
-    rates = dict(zip(b.eqs.states, b.eqs.rhs))
-    copies, gas = [], []
-    for s in sorted(F_a.free_symbols & set(b.eqs.states), key=lambda x: b.eqs.states.index(x)):
-        r = rates[s]
-        if r.has(u):
-            gas.append(s)
-        elif is_zero(r - velocity):
-            copies.append(s)
-        else:
-            _fail(b, spec, f"{what} depends on {s}, whose rate {r} is neither the body "
-                  f"velocity nor modulated by '{command}'")
-    if not copies or not gas:
-        _fail(b, spec, f"{what} must depend on the body position and on gas contents "
-              f"modulated by '{command}'; found positions {copies}, gas {gas}")
-    other = [x for x, r in rates.items() if r.has(u) and x not in gas]
-    if other:
-        _fail(b, spec, f"'{command}' also drives {other}, which {what} does not contain")
-    inits = {_initial(b, c) for c in copies}
-    if len(inits) != 1:
-        _fail(b, spec, f"the position copies {copies} of {what} start at different values "
-              f"{inits}; they stay equal only if they start equal")
-    pos = copies[0]
-    same = {c: pos for c in copies[1:]}
-    F = F_a.xreplace(same)
-    K_t = -sympy.diff(F, pos)
-    motion = sum((sympy.diff(F_a, c) * rates[c] for c in copies), sympy.Integer(0))
-    if not is_zero((motion + K_t * velocity).xreplace(same)):
-        raise SynthesisError(f"internal error: the position part of d/dt {force_output} is "
-                             "not -K_t*v")
-    fields = []
-    for s in gas:
-        el = _field_of(b, s)
-        if el is None or el.energy is None:
-            _fail(b, spec, f"the gas content {s} of {what} is not a state of a C-field with an "
-                  "energy function")
-        if el not in fields:
-            fields.append(el)
-    H = sum((el.energy.value for el in fields), sympy.Integer(0)).xreplace(same)
-    const = sympy.cancel(sympy.diff(H, pos) + F)
-    if const.free_symbols & set(b.eqs.states):
-        _fail(b, spec, f"the C-fields' energy of {what} does not give its force: "
-              f"dH/dx + F_a = {const} depends on the states")
-    H_a = H - const * pos
-    energies = [el.energy.value.xreplace(same) for el in fields]
-    d = sympy.Dummy("d", positive=True)
-    psi, g3 = [], []
-    for sign in (1, -1):
-        row = []
-        for s in gas:
-            flow = _branch(rates[s], u, sign, d) / (sign * d)
-            if flow.has(d):
-                flow = sympy.powsimp(sympy.factor_terms(flow))
-            if flow.has(d):
-                _fail(b, spec, f"the rate of {s} is not linear in '{command}' on the branch "
-                      f"{command} {'>=' if sign > 0 else '<'} 0: {rates[s]}")
-            row.append(flow.xreplace(same))
-        psi.append(tuple(row))
-        g3.append(sum((sympy.diff(F, s) * p for s, p in zip(gas, row)),
-                      sympy.Integer(0)) / K_t)
-    # x̄ and γ_1 = (1/F_a) Σ (μ_i(x) − μ_i(x̄)) Ψ_i   (W_sp = H_a(x) − H_a(x̄))
-    mu = [sympy.diff(H_a, s) for s in gas]
-    inverses = {s: _inverse_gas(b, spec, s, pos, copies, what) for s in gas}
-    to_meas = {s: v for s, (v, _) in inverses.items()}
-    pos_meas = pos.xreplace(b.mapping)
-    if pos_meas == pos and pos.name not in b.measured:
-        _fail(b, spec, f"the position {pos} of {what} is not measured")
-    to_meas = {k: v.xreplace({pos: pos_meas}) for k, v in to_meas.items()}
-    to_meas[pos] = pos_meas
-    for c in copies[1:]:
-        to_meas[c] = pos_meas
-    root = _equilibrium_root(b, spec, F, pos, tuple(gas), energies, what)
-    steps = ()
-    if root is not None:
-        xbar = root
-        check = sympy.simplify(F.xreplace({pos: root}))
-        if check != 0:
-            raise SynthesisError(f"internal error: the root of {what} does not cancel F_a")
-        how = ("closed-form root of F_a(xbar, m) = 0, the one with real chamber energies at "
-               "the nominal initial state")
-    else:
-        if newton_steps is None:
-            _fail(b, spec, f"the equilibrium xbar of {what} (F_a(xbar, m) = 0) has no closed "
-                  "form; give newton_steps = N to use N Newton iterations from x")
-        n = int(newton_steps)
-        gas_meas = {k: v for k, v in to_meas.items() if k in gas}
-        y_prev, out = pos_meas, []
-        for k in range(n):
-            y = _fresh(b, spec, f"xbar_{prefix}{k + 1}")
-            out.append((y, y_prev + (F / K_t).xreplace({pos: y_prev}).xreplace(gas_meas)))
-            y_prev = y
-        steps = tuple(out)
-        xbar = steps[-1][0]
-        how = (f"{n} Newton steps from x on F_a(xbar, m) = 0 (approximate: no closed form; "
-               "gamma_1 then misses F_a(xbar)*dxbar/dm)")
-    g1 = []
-    for row in psi:
-        dW = [m_ - m_.xreplace({pos: xbar}) for m_ in mu]
-        g1.append(sum((w * p for w, p in zip(dW, row)), sympy.Integer(0)) / F)
-    verification = (f"K_t*v = -(position part of d/dt {force_output}) exactly; "
-                    f"-dH_a/dx = {force_output} exactly (H_a = C-field energies + "
-                    f"({-const})*x); {how}; "
-                    + "; ".join(h for _, h in inverses.values()))
-    return ActuatorModel(
-        force_output=force_output, command=command, force=Fs, force_expr=F_a,
-        position_state=pos, position_copies=tuple(copies), gas_states=tuple(gas),
-        velocity=velocity, storage=H_a, K_t=K_t, psi=tuple(psi), gamma_1=tuple(g1),
-        gamma_3=tuple(g3), equilibrium=xbar if root is not None else None,
-        equilibrium_steps=steps, to_measured=to_meas, verification=verification)
-
-
 def backstepping_step(b, spec):
     """The ``shape_backstepping`` procedure on the pipeline's build state ``b``."""
     o = spec.options
