@@ -471,3 +471,20 @@ class BondGraph:
         for b in self.bonds:
             g.add_edge(b.tail.element, b.head.element, key=b.name, bond=b)
         return g
+
+    def _repr_svg_(self) -> str:
+        """Jupyter's rendering: the drawing of :func:`bondgraph.draw.draw_svg` (no strokes).
+
+        For the causal strokes, display
+        ``IPython.display.SVG(draw_svg(graph, strokes=assign_causality(graph).strokes()))``.
+
+        Examples
+        --------
+        >>> g = BondGraph(name="one", elements=(Element("F", ElementKind.SE, ports=(Port(""),)),))
+        >>> svg = g._repr_svg_()
+        >>> "<svg" in svg and "Se:F" in svg
+        True
+        """
+        from .draw import draw_svg   # draw imports this module
+
+        return draw_svg(self)

@@ -153,6 +153,39 @@ class StateEquations:
             lines.append(f"  {y} = {h}")
         return "\n".join(lines)
 
+    def to_latex(self) -> str:
+        r"""The equations as a LaTeX ``aligned`` block (``\dot{x} &= f``, then ``y &= h``).
+
+        The implicit form adds the row ``M \dot{z} = F`` with the mass matrix and forcing.
+
+        Examples
+        --------
+        >>> from bondgraph import load_model
+        >>> from bondgraph.causality import assign_causality
+        >>> g = load_model("mass_spring_damper")
+        >>> print(derive_state_equations(g, assign_causality(g)).to_latex())
+        \begin{aligned}
+        \dot{p_{M}} &= F - \frac{b p_{M}}{m} - k q_{K} \\
+        \dot{q_{K}} &= \frac{p_{M}}{m} \\
+        \dot{x} &= \frac{p_{M}}{m} \\
+        x &= x
+        \end{aligned}
+        """
+        rows = [rf"\dot{{{sympy.latex(x)}}} &= {sympy.latex(f)}"
+                for x, f in zip(self.states, self.rhs)]
+        if self.form == "implicit":
+            rows.append(r"M(x)\,\dot{z} &= F(x, u),\quad z = "
+                        + sympy.latex(sympy.Matrix(self.unknowns).T)
+                        + r",\quad M = " + sympy.latex(self.mass_matrix)
+                        + r",\quad F = " + sympy.latex(self.forcing))
+        rows += [rf"{sympy.latex(y)} &= {sympy.latex(h)}"
+                 for y, h in zip(self.outputs, self.output_map)]
+        return "\\begin{aligned}\n" + " \\\\\n".join(rows) + "\n\\end{aligned}"
+
+    def _repr_latex_(self) -> str:
+        """Jupyter's rendering: :meth:`to_latex` as display math."""
+        return f"$${self.to_latex()}$$"
+
     def __str__(self) -> str:
         return self.describe()
 

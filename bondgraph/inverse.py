@@ -293,6 +293,33 @@ class InverseModel:
             lines.append("  zero dynamics: none (every state is fixed by the outputs)")
         return "\n".join(lines)
 
+    def to_latex(self) -> str:
+        r"""The law, path states, constraints and zero dynamics as a LaTeX ``aligned`` block.
+
+        Examples
+        --------
+        >>> from bondgraph import load_model
+        >>> inv = derive_inverse(load_model("mass_spring_damper"), outputs="x", inputs="F")
+        >>> print(inv.to_latex())
+        \begin{aligned}
+        F &= b x_{d1} + k q_{K} + m x_{d2} \\
+        p_{M} &= m x_{d1} \\
+        x &= x \\
+        \dot{q_{K}} &= x_{d1}
+        \end{aligned}
+        """
+        rows = [rf"{sympy.latex(sympy.Symbol(u))} &= {sympy.latex(e)}"
+                for u, e in self.law.items()]
+        rows += [rf"{sympy.latex(x)} &= {sympy.latex(e)}" for x, e in self.state_map.items()]
+        rows += [rf"0 &= {sympy.latex(c)}" for c in self.constraints]
+        rows += [rf"\dot{{{sympy.latex(x)}}} &= {sympy.latex(e)}"
+                 for x, e in zip(self.zero_dynamics_states, self.zero_dynamics)]
+        return "\\begin{aligned}\n" + " \\\\\n".join(rows) + "\n\\end{aligned}"
+
+    def _repr_latex_(self) -> str:
+        """Jupyter's rendering: :meth:`to_latex` as display math."""
+        return f"$${self.to_latex()}$$"
+
     def __str__(self) -> str:
         return self.describe()
 

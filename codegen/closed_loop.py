@@ -174,8 +174,10 @@ def synthesized_controller(law, graph: BondGraph, directory, *,
                     list(info.input_shapes) + list(info.output_shapes))
     ctl = controller_function(law)
     states = [s.name for s in ctl.states]
-    error = next((str(step.result.output) for step in law.steps
-                  if hasattr(step.result, "output") and hasattr(step.result, "gain")), None)
+    error = dict(law.results).get("coordination_output")
+    error = str(error) if error is not None else next(
+        (str(step.result.output) for step in law.steps
+         if hasattr(step.result, "output") and hasattr(step.result, "gain")), None)
     flywheel = next((str(s.symbol) for s in law.states if s.kind == "flywheel"), None)
     predictions = []
     for name, value in law.results:

@@ -6,6 +6,8 @@ labelled with its quantity and unit. Each file is written atomically
 (:func:`codegen.metrics.atomic_write_bytes`: a temporary file beside the
 target, then ``os.replace``).
 
+* :func:`plot_trajectory` — one call for a notebook: every state and output
+  (or the signals named), one axis each, returned as the ``Figure``;
 * :func:`plot_signals` — chosen signals against time, each optionally scaled
   (e.g. the scaled master position ``alpha*q`` next to the slave position);
 * :func:`plot_error` — the coordination error, with the ±10% band of ``e(0)``;
@@ -43,13 +45,15 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from .errors import CodegenError
 from .metrics import atomic_write_bytes
 
-__all__ = ["plot_signals", "plot_error", "plot_commands", "plot_passivity", "write_csv"]
+__all__ = ["plot_trajectory", "plot_signals", "plot_error", "plot_commands", "plot_passivity",
+           "write_csv"]
 
 _GROUPS = ("x", "y", "u", "w", "xc", "fault", "outputs", "integrals")
 
@@ -82,6 +86,108 @@ def _figure(title: str):
 
 def _label(quantity: str, unit: str) -> str:
     return f"{quantity} [{unit}]" if unit else quantity
+
+
+#: The groups an unqualified signal name is looked up in, in order (as ``Trajectory.column``).
+_LOOKUP = ("outputs", "x", "u", "w", "xc", "y", "fault", "integrals")
+
+
+def _find(trajectory, name: str) -> tuple[str, int]:
+    """``(group, column)`` of ``name``: ``"<group>.<name>"`` (the CSV header form) or a name."""
+    group, dot, rest = name.partition(".")
+    if dot and group in _GROUPS and rest in trajectory.names.get(group, ()):
+        return group, trajectory.names[group].index(rest)
+    for g in _LOOKUP:
+        names = trajectory.names.get(g, ())
+        if name in names:
+            return g, names.index(name)
+    known = [n if g == "outputs" else f"{g}.{n}" for g in _GROUPS
+             for n in trajectory.names.get(g, ())]
+    raise CodegenError(f"plot_trajectory: trajectory of '{trajectory.model}' has no signal "
+                       f"'{name}'; give one of {', '.join(known) or '(none)'}")
+
+
+def plot_trajectory(trajectory, names: Sequence[str] | None = None, *,
+                    ax: Axes | Sequence[Axes] | None = None,
+                    path: str | os.PathLike | None = None) -> Figure:
+    """Plot a trajectory in one call: one axis per signal against time, labelled with units.
+
+    Parameters
+    ----------
+    trajectory : Trajectory
+    names : sequence of str, optional
+        The signals, each a name (looked up as :meth:`Trajectory.column` does:
+        outputs first, then states, commands, …) or ``"<group>.<name>"`` as in the
+        CSV header (``"x.p_M"``, ``"u.F"``). Default: every state (``x.<name>``),
+        then every declared output.
+    ax : Axes or sequence of Axes, keyword-only, optional
+        Where to draw, one axis per signal (a single Axes for a single signal);
+        default a new figure with one subplot per signal, sharing the time axis.
+    path : path, keyword-only, optional
+        Also write the figure as a PNG file there (atomically).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure drawn on (Agg canvas when new; no display needed).
+        Commands (``u``) are drawn as the held staircase.
+
+    Raises
+    ------
+    CodegenError
+        A signal is not in the trajectory, there is nothing to plot, or ``ax``
+        does not hold one axis per signal.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from types import MappingProxyType
+    >>> from codegen.simulate import Trajectory
+    >>> t = np.linspace(0.0, 1.0, 11)
+    >>> z = lambda n: np.zeros((11, n))
+    >>> run = Trajectory(model="m", scenario="s", engine="c", t=t, x=t[:, None], y=z(0),
+    ...                  u=z(0), w=z(0), xc=z(0), fault=z(0), outputs=2 * t[:, None],
+    ...                  integrals=z(0), names=MappingProxyType({"x": ("q_K",), "outputs": ("x",)}),
+    ...                  units=MappingProxyType({"x": ("m",), "outputs": ("mm",)}), period=0.1,
+    ...                  substeps=10, wall_time=0.001)
+    >>> fig = plot_trajectory(run)
+    >>> [a.get_ylabel() for a in fig.axes]
+    ['q_K [m]', 'x [mm]']
+    """
+    if names is None:
+        names = [f"x.{n}" for n in trajectory.names.get("x", ())] + \
+            list(trajectory.names.get("outputs", ()))
+    names = list(names)
+    if not names:
+        raise CodegenError(f"plot_trajectory: trajectory of '{trajectory.model}' has no states "
+                           "or outputs, and no signals were named; name at least one")
+    found = [_find(trajectory, n) for n in names]
+    if ax is None:
+        fig = Figure(figsize=(8, 1.8 * len(names) + 1), layout="constrained")
+        FigureCanvasAgg(fig)
+        axes = list(fig.subplots(len(names), 1, sharex=True, squeeze=False)[:, 0])
+        axes[0].set_title(f"{trajectory.model} — {trajectory.scenario}")
+    else:
+        axes = [ax] if isinstance(ax, Axes) else list(ax)
+        if len(axes) != len(names):
+            raise CodegenError(f"plot_trajectory: {len(axes)} axes given for {len(names)} "
+                               "signals; give one axis per signal")
+        fig = axes[0].figure
+    for a, (group, i) in zip(axes, found):
+        data = getattr(trajectory, group)[:, i]
+        if group == "u":
+            a.step(trajectory.t, data, where="post")
+        else:
+            a.plot(trajectory.t, data)
+        units = trajectory.units.get(group, ())
+        a.set_ylabel(_label(trajectory.names[group][i], units[i] if i < len(units) else ""))
+        a.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time t [s]")
+    if path is not None:
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format="png", dpi=100)
+        atomic_write_bytes(path, buffer.getvalue())
+    return fig
 
 
 def plot_signals(trajectory, names: Sequence[str], path: str | os.PathLike, *,

@@ -232,9 +232,11 @@ def read_steps(graph: BondGraph):
 def _verify(law):
     holds = law.certificate_holds
     if law.certificate is not None and hasattr(law.certificate, "recheck"):
-        holds = bool(law.certificate.recheck())
+        checked = law.certificate.recheck()
+        holds = None if checked is None else bool(checked)
     text = {True: "certificate holds (re-checked exactly)", False: "certificate FAILS",
-            None: "no certificate"}[holds]
+            None: "no certificate" if law.certificate is None else
+            "certificate not shown (see the law's certificate for why)"}[holds]
     return holds, text
 
 

@@ -269,6 +269,22 @@ class PassivityCertificate:
         return (rf"{lhs} = {body}, \quad \psi = {psi}, \quad "
                 rf"W = {sympy.latex(self.storage.expr)}, \quad s = {sympy.latex(self.supply.expr)}")
 
+    def _repr_latex_(self) -> str:
+        r"""Jupyter's rendering: :meth:`to_latex` as display math.
+
+        Examples
+        --------
+        >>> import sympy
+        >>> from synthesis.passivity import System, verify_passivity
+        >>> p, F = sympy.symbols("p F", real=True)
+        >>> m, b = sympy.symbols("m b", positive=True)
+        >>> msd = System(states=(p,), inputs=(F,), rhs=sympy.Matrix([F - b*p/m]))
+        >>> text = verify_passivity(msd, p**2/(2*m), F*p/m).certificate._repr_latex_()
+        >>> text.startswith("$$") and text.endswith("$$") and r"\frac{b}{m^{2}}" in text
+        True
+        """
+        return f"$${self.to_latex()}$$"
+
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serialisable dict (expressions as strings sympify reads)."""
         return {

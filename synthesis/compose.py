@@ -167,6 +167,49 @@ class CompositeCertificate:
                      "verified exactly")
         return "\n".join(lines)
 
+    def to_latex(self) -> str:
+        r"""Storage, supply, connections and each part's weighted dissipation, in LaTeX.
+
+        An ``aligned`` block: ``\dot{W} - s = -\sum_i w_i D_i``, then ``W``, ``s``,
+        each connection ``u := y``, each part's ``W_i`` and ``s_i``, and each
+        part's weighted dissipation ``w_i D_i`` (connections substituted).
+
+        Examples
+        --------
+        >>> import sympy
+        >>> from synthesis.passivity import System, verify_passivity
+        >>> x, u = sympy.symbols("x u", real=True)
+        >>> c = verify_passivity(System((x,), (u,), sympy.Matrix([u - x])), x**2/2, x*u)
+        >>> print(compose([Part("plant", c.certificate)]).to_latex())
+        \begin{aligned}
+        \dot{W} - s &= -\sum_i w_i D_i \\
+        W &= \frac{x^{2}}{2} \\
+        s &= u x \\
+        W_{\mathrm{plant}} &= \frac{x^{2}}{2}, \quad s_{\mathrm{plant}} = u x \\
+        D_{\mathrm{plant}} &= x^{2}
+        \end{aligned}
+        """
+        def name(text: str) -> str:   # a part's name as upright text, specials escaped
+            text = "".join("\\" + c if c in "{}_&%$# " else c for c in text if c not in "\\^~")
+            return rf"\mathrm{{{text}}}"
+
+        rows = [r"\dot{W} - s &= -\sum_i w_i D_i",
+                rf"W &= {sympy.latex(self.storage.expr)}",
+                rf"s &= {sympy.latex(self.supply.expr)}"]
+        rows += [rf"{sympy.latex(k)} &:= {sympy.latex(v)}" for k, v in self.connections]
+        for p in self.parts:
+            rows.append(rf"W_{{{name(p.name)}}} &= {sympy.latex(p.certificate.storage.expr)}, "
+                        rf"\quad s_{{{name(p.name)}}} = {sympy.latex(p.certificate.supply.expr)}")
+        dissipation = self.dissipation_by_part()
+        for p in self.parts:
+            weight = "" if p.weight == 1 else sympy.latex(p.weight) + " "
+            rows.append(rf"{weight}D_{{{name(p.name)}}} &= {sympy.latex(dissipation[p.name])}")
+        return "\\begin{aligned}\n" + " \\\\\n".join(rows) + "\n\\end{aligned}"
+
+    def _repr_latex_(self) -> str:
+        """Jupyter's rendering: :meth:`to_latex` as display math."""
+        return f"$${self.to_latex()}$$"
+
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serialisable dict."""
         return {"storage": str(self.storage.expr), "supply": str(self.supply.expr),

@@ -188,10 +188,12 @@ class ControlLaw:
         c = self.certificate
         if c is None:
             return None
-        holds = getattr(c, "holds", None)
-        if holds is None and hasattr(c, "recheck"):
-            return bool(c.recheck())
-        return holds
+        if hasattr(c, "holds"):
+            return c.holds
+        if hasattr(c, "recheck"):
+            checked = c.recheck()
+            return None if checked is None else bool(checked)
+        return None
 
     def describe(self) -> str:
         """The law as text: signals, definitions, states, commands, certificate."""
@@ -222,6 +224,22 @@ class ControlLaw:
         rows += [rf"{sympy.latex(sympy.Symbol(c.name))} &= {sympy.latex(c.expr)}"
                  for c in self.commands]
         return "\\begin{aligned}\n" + " \\\\\n".join(rows) + "\n\\end{aligned}"
+
+    def _repr_latex_(self) -> str:
+        r"""Jupyter's rendering: :meth:`to_latex` as display math.
+
+        Examples
+        --------
+        >>> x, k = sympy.symbols("x k", real=True)
+        >>> law = ControlLaw(name="p", measured=(Signal(x),), definitions=(), states=(),
+        ...                  estimates=(), commands=(Command("F", -k*x),),
+        ...                  parameters=((k, 2.0),), sample_period=1e-3)
+        >>> print(law._repr_latex_())
+        $$\begin{aligned}
+        F &= - k x
+        \end{aligned}$$
+        """
+        return f"$${self.to_latex()}$$"
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: expressions as strings that ``sympy.sympify`` reads back."""

@@ -82,6 +82,7 @@ class _Build:
     closed_supply: Any = None                             # compose: the whole loop's supply
     results: dict = field(default_factory=dict)           # name -> symbolic result
     source_laws: dict = field(default_factory=dict)       # source symbol -> law (measured)
+    certificate: Any = None                               # a step's own closed-loop certificate
 
     def plant_expr(self, expr):
         """A plant expression of ``eqs_src`` in measured signals (source laws substituted)."""
@@ -172,7 +173,8 @@ def synthesize(graph: BondGraph, *, progress: Callable[[str], None] | None = Non
         raise SynthesisError(f"{src}: the command port(s) {', '.join(missing)} are set by no "
                              "step of [control].steps; add a step that sets them")
     say("composing the closed loop's certificate")
-    certificate = _compose(b) if b.parts else None
+    certificate = b.certificate if b.certificate is not None else (
+        _compose(b) if b.parts else None)
     values = parameter_values(graph)
     law = ControlLaw(name=graph.name, measured=tuple(
         Signal(s, next(o.unit for o in graph.outputs if o.name == n),

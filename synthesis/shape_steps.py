@@ -79,6 +79,7 @@ from .energy_tank import EnergyTank, PowerAmplification, amplification_split, en
 from ._shape_common import (_fail, _fresh, _initial, _junction, _latest, _output,
                             _rate, _sources, _supply, _txt)
 from .actuator_model import ActuatorModel, actuator_model
+from .tank_certificate import tank_certificate
 from .errors import SynthesisError
 from .measurement import in_measured
 from .signs import is_zero
@@ -339,6 +340,9 @@ def decomposition_step(b, spec):
                    f"and the kinetic-energy split {status}; s_p (Eq 17) equals "
                    "[control].supply exactly")
     b.results["M_E"] = sympy.ImmutableMatrix(dec.M_E)
+    coordination = _difference_output(b, spec, positions)
+    if coordination is not None:
+        b.results["coordination_output"] = sympy.Symbol(coordination, real=True)
     b.results["F_ex1"] = sympy.ImmutableMatrix(F_ex1)
     return ShapeDecomposition(
         decomposition=dec, amplification=amp, bodies=(names[0], "virtual", names[1]),
@@ -490,6 +494,16 @@ def _check_measured(b, spec):
 
 
 # -- step 3: the energy tank ------------------------------------------------------------------
+def _difference_output(b, spec, positions) -> str | None:
+    """A declared output equal to ``positions[0] − positions[1]`` (the coordination error), or None."""
+    x_m = _output(b, spec, positions[0], "positions")[1]
+    x_s = _output(b, spec, positions[1], "positions")[1]
+    for y, h in zip(b.eqs.outputs, b.eqs.output_map):
+        if y.name not in positions and h.free_symbols and is_zero(h - (x_m - x_s)):
+            return y.name
+    return None
+
+
 def energy_tank_step(b, spec):
     """The ``shape_energy_tank`` procedure on the pipeline's build state ``b``."""
     o = spec.options
@@ -540,6 +554,10 @@ def energy_tank_step(b, spec):
     b.states.append(InternalState(xf, T_f / tank.inertia, initial, "flywheel", tank.inertia,
                                   "speed of the energy tank's flywheel (Eq 43-48)"))
     _check_measured(b, spec)
+    virtual_rate = next(s.derivative for s in b.states if s.symbol == v_v)
+    b.certificate = tank_certificate(b, dec, bs, ShapeEnergyTank(tank, weights, ()),
+                                     flywheel_speed=xf, torque=T_f, applied_u1=u1a,
+                                     applied_fdes=fdes_a, virtual_rate=virtual_rate)
     b.facts += [
         f"energy tank (Eq 43-48): {'; '.join(p.statement for p in tank.proofs)} — proved",
         "the emergency proof assumes gamma_1/gamma_3 > 0 for both actuators (declared, not "
