@@ -75,11 +75,12 @@ def build_parser() -> argparse.ArgumentParser:
                                       "closed loop's passivity certificate")
     syn.add_argument("--latex", action="store_true", help="print the control law as LaTeX")
     syn.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
-    from bondsynth import cmd_codegen, cmd_run, cmd_simulate
+    from bondsynth import cmd_codegen, cmd_run, cmd_simulate, cmd_sweep
 
     cmd_codegen.add_parser(sub)
     cmd_simulate.add_parser(sub)
     cmd_run.add_parser(sub)
+    cmd_sweep.add_parser(sub)
     models = sub.add_parser("models", help="list the embedded models",
                             description="list the embedded models")
     models.add_argument("--json", action="store_true", help="print one JSON object")
@@ -202,10 +203,10 @@ def _cmd_equations(args) -> int:
     if args.json:
         data = {"model": graph.name, **equations_to_dict(eqs)}
         if args.latex:
-            data["latex"] = _equations_latex(eqs)
+            data["latex"] = eqs.to_latex()
         print(json.dumps(data, indent=2))
     elif args.latex:
-        print(_equations_latex(eqs))
+        print(eqs.to_latex())
     else:
         print(f"model {graph.name}: {eqs.describe()}")
     return 0
@@ -228,20 +229,6 @@ def _print_port_hamiltonian(graph, causality, eqs, args) -> int:
     else:
         print(f"model {graph.name}: {ph.describe()}")
     return 0
-
-
-def _equations_latex(eqs) -> str:
-    import sympy
-
-    rows = [rf"\dot{{{sympy.latex(x)}}} &= {sympy.latex(f)}"
-            for x, f in zip(eqs.states, eqs.rhs)]
-    if eqs.form == "implicit":
-        rows.append(r"M(x)\,\dot{z} &= F(x, u),\quad z = "
-                    + sympy.latex(sympy.Matrix(eqs.unknowns).T)
-                    + r",\quad M = " + sympy.latex(eqs.mass_matrix)
-                    + r",\quad F = " + sympy.latex(eqs.forcing))
-    rows += [rf"{sympy.latex(y)} &= {sympy.latex(h)}" for y, h in zip(eqs.outputs, eqs.output_map)]
-    return "\\begin{aligned}\n" + " \\\\\n".join(rows) + "\n\\end{aligned}"
 
 
 def _cmd_inverse(args) -> int:

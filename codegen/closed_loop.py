@@ -88,9 +88,12 @@ class ControllerSetup:
 def audit_storage(law, graph: BondGraph) -> sympy.Expr | None:
     """The law's certified storage in plant states, outputs and controller states.
 
-    Returns None when the law has no certificate with a storage function.
+    Returns None when the law has no certificate with a storage function, or
+    when its certificate is not shown (then nothing certified can be audited).
     """
     cert = law.certificate
+    if law.certificate_holds is None:
+        return None             # not shown: no certified storage to audit
     storage = getattr(getattr(cert, "storage", None), "expr", None)
     if storage is None and getattr(cert, "certificate", None) is not None:
         storage = cert.certificate.storage.expr

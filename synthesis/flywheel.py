@@ -150,8 +150,9 @@ class HapticDynamics:
     inertia : sympy.Expr
         The master inertia.
     command : sympy.Expr
-        The master command under coordinated motion (v_s = −a_m v_m/a_s) with
-        the load substitution applied.
+        The force of the master command on the master (its bond's sign
+        applied) under coordinated motion (v_s = −a_m v_m/a_s) with the load
+        substitution applied.
     damping : sympy.Expr
         b with ``command = −b v_m + force``.
     force : sympy.Expr
@@ -347,8 +348,12 @@ class FlywheelController:
         return sympy.sqrt(self.threshold ** 2 + 2 * bound / self.flywheel_inertia)
 
     def haptic_dynamics(self, *, load: Mapping, inertia, operator_force,
-                        acceleration: sympy.Symbol | None = None) -> HapticDynamics:
-        """The master dynamics ``inertia * v̇_m = F_m + operator_force`` under coordination.
+                        acceleration: sympy.Symbol | None = None,
+                        command_sign: int = 1) -> HapticDynamics:
+        """The master dynamics ``inertia * v̇_m = ±F_m + operator_force`` under coordination.
+
+        ``command_sign`` is the sign with which the master command acts on the
+        master (−1 when its bond points into the command's source).
 
         F_m is taken at E = 0, v̄ = ḟ and coordinated motion v_s = −a_m v_m/a_s,
         then ``load`` (a mapping symbol → expression, e.g. the load in terms of
@@ -361,7 +366,7 @@ class FlywheelController:
                                      f"found {k!r}")
         vm, vs = self.master.velocity, self.slave.velocity
         coordinated = -self.master_coefficient * vm / self.slave_coefficient
-        cmd = self.coordinated_master_command.xreplace({vs: coordinated})
+        cmd = command_sign * self.coordinated_master_command.xreplace({vs: coordinated})
         cmd = sympy.cancel(cmd.xreplace({k: as_expr(v) for k, v in load.items()}))
         damping = sympy.factor(-sympy.diff(cmd, vm))
         force = sympy.factor(cmd.xreplace({vm: 0}))

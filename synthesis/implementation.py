@@ -97,6 +97,14 @@ def _inertia_at(b, junction: str):
                          "master's inertia)")
 
 
+def _energy(el, p: sympy.Symbol) -> sympy.Expr:
+    """The I element's energy in its momentum ``p``: declared, or the integral of its ``flow``."""
+    if el.energy is not None:
+        return el.energy.value
+    q = sympy.Dummy("p", real=True)
+    return sympy.integrate(el.flow.value.xreplace({p: q}), (q, 0, p))
+
+
 def _values(b) -> dict:
     vals = parameter_values(b.graph)
     return {p.symbol: vals[p.name] for p in b.graph.parameters if p.name in vals}
@@ -240,10 +248,11 @@ def flywheel_step(b, spec):
                                   fc.flywheel_inertia, "speed of the fictitious flywheel"))
     # corrected Eq 41
     p = next(x for x in b.eqs.states if x.name == f"p_{inertia_el.name}")
-    inertia = 1 / sympy.diff(inertia_el.energy.value, p, 2)
+    inertia = 1 / sympy.diff(_energy(inertia_el, p), p, 2)
     load = {y: h for y, h in zip(b.eqs.outputs, b.eqs.output_map)
             if y in fc.coordinated_master_command.free_symbols and y not in (vm, pv.x_v)}
-    haptic = fc.haptic_dynamics(load=load, inertia=inertia, operator_force=op_sign * op_sym)
+    haptic = fc.haptic_dynamics(load=load, inertia=inertia, operator_force=op_sign * op_sym,
+                                command_sign=fm_sign)
     b.facts.append(f"haptic property at E = 0 (corrected Eq 41): {haptic.equation}")
     b.facts.append(f"the certificate assumes the controller's {coord.flow_gain} equals the "
                    f"valve's Q/{pv.x_v} ({coord.sigma} = sgn({pv.x_v})); while the demanded and "
@@ -252,7 +261,8 @@ def flywheel_step(b, spec):
                    "defect (SEED_MATH, implementation subtleties)")
     _certificate_parts(b, pv, fc, kappa, rho, vm, p, inertia_el, sources, supply, others)
     b.results["haptic"] = haptic.equation
-    b.results["haptic_command"] = sympy.Eq(sympy.Symbol(mc, real=True), haptic.command)
+    b.results["haptic_command"] = sympy.Eq(sympy.Symbol(mc, real=True),
+                                           fm_sign * haptic.command)
     return fc
 
 
@@ -294,8 +304,9 @@ def _certificate_parts(b, pv, fc, kappa, rho, vm, p, inertia_el, sources, supply
     u_syms = [u for u, _, _ in sources]
     rows = [r for x, r in zip(b.eqs.states, b.eqs.rhs) if x == p]
     master = System((p,), tuple(u_syms), sympy.Matrix(rows))
-    m_supply = sum(sgn * u for u, sgn, _ in sources) * sympy.diff(inertia_el.energy.value, p)
-    mres = verify_passivity(master, inertia_el.energy.value, m_supply, samples=50)
+    m_energy = _energy(inertia_el, p)
+    m_supply = sum(sgn * u for u, sgn, _ in sources) * sympy.diff(m_energy, p)
+    mres = verify_passivity(master, m_energy, m_supply, samples=50)
     if not mres.holds:
         raise SynthesisError(f"internal error: the master inertia is not certified: "
                              f"{mres.reason}")
@@ -314,7 +325,7 @@ def _certificate_parts(b, pv, fc, kappa, rho, vm, p, inertia_el, sources, supply
                                  f"lossless with supply {conj}*{v}: {part.reason}")
         b.parts.append((f"storage {el.name}", part.certificate, sympy.Integer(1)))
         storage_connections[v] = flow if driven_by_flow else effort
-    vm_plant = sympy.diff(inertia_el.energy.value, p)
+    vm_plant = sympy.diff(m_energy, p)
     fm = fc.master.command
     b.connections = {**storage_connections, pv.F_x: fc.slave_command.xreplace({vm: vm_plant}),
                      fm: fc.master_command.xreplace({vm: vm_plant}), vm: vm_plant}

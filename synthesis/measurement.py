@@ -76,7 +76,10 @@ def measurement_map(eqs: StateEquations, measured: Iterable[str]) -> dict:
                 continue
             mapping[w] = (y - rest) / c
             break
-    return mapping
+    # an input solved from an output may keep states that other entries map:
+    # rewrite those too, so that one xreplace gives measured signals only
+    states = {v: e for v, e in mapping.items() if v in set(eqs.states)}
+    return {v: (e.xreplace(states) if v not in states else e) for v, e in mapping.items()}
 
 
 def in_measured(expr, mapping: Mapping, allowed: Iterable, *, what: str, source: str) -> sympy.Expr:
