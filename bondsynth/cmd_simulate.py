@@ -1,7 +1,7 @@
 """``bondsynth simulate MODEL [--scenario NAME] -o DIR [--json]``: closed-loop simulation.
 
-For each chosen scenario (default: all, in file order) the controller given
-by a **controller factory** runs against the model's plant
+For each chosen scenario (default: every scenario without ``default = false``,
+in file order) the controller given by a **controller factory** runs against the model's plant
 (:func:`codegen.simulate.simulate`); the run's files go to ``DIR/<scenario>/``
 (``trajectory.csv``, ``signals.png``, ``error.png``, ``commands.png``,
 ``passivity.png``) and the metrics of all scenarios to ``DIR/metrics.json``.
@@ -46,7 +46,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             "the model's scenarios; write metrics.json, CSV and PNG plots")
     p = model_command(subparsers, "simulate", text)
     p.add_argument("--scenario", action="append", metavar="NAME",
-                   help="scenario to run (repeat for several; default: all, in file order)")
+                   help="scenario to run (repeat for several; default: every scenario not marked default = false, in file order)")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     p.add_argument("--engine", choices=("c", "python"), default="c",
                    help="compiled simulation loop (default) or a Python loop")

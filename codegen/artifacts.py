@@ -324,7 +324,15 @@ def _header(law, ctl: ControllerFunction, casadi_header: str) -> str:
     lines += [f" * When a flag among {singular} is set the step falls back: every command is 0",
               " * (zero effort) and xc is held. flywheel_low only reports an empty flywheel.",
               " * The first step (initialised = 0) takes every derivative estimate as 0.",
-              " *",
+              " *"]
+    if "passivity_observer" in ctl.fault_names:
+        lines += [" * Passivity observer (codegen.monitor, Hannaford & Ryu): xc ends with the",
+                  " * previous values it needs and observed_energy [J] = W(0) + T*sum(s), s the",
+                  f" * supply rate in measured signals (index {up}_XC_observed_energy);",
+                  " * passivity_observer is set while it is below 0 (or not computable). It only",
+                  " * reports: the commands are unchanged; the caller decides how to react.",
+                  " *"]
+    lines += [
               f" * Parameters ({name}_params members; nominal values in {up}_PARAMS_DEFAULT;"
               " units as declared in the model file):"]
     lines += [f" *   {n} = {_num(v)}" for n, v in ctl.parameters]
@@ -507,7 +515,7 @@ def _reuse(directory: Path, name: str, key: dict) -> Artifacts | None:
 
 
 def write_controller(law, directory, *, name: str | None = None,
-                     force: bool = False) -> Artifacts:
+                     force: bool = False, monitor=None) -> Artifacts:
     """Write the controller's C files, example loop, Makefile and manifest.
 
     Parameters
@@ -519,6 +527,9 @@ def write_controller(law, directory, *, name: str | None = None,
         Base name (a C identifier); default ``law.name``.
     force : bool, keyword-only
         Rewrite even when the manifest matches.
+    monitor : codegen.monitor.PassivityObserver, keyword-only, optional
+        Generate the step with the runtime passivity observer (off by
+        default; :func:`validate_controller` checks controllers without it).
 
     Returns
     -------
@@ -535,11 +546,12 @@ def write_controller(law, directory, *, name: str | None = None,
     directory = Path(directory)
     key = {"name": name, "law_sha256": _law_sha256(law), "generator_sha256": _generator_sha256(),
            "versions": _versions()}
+    key["monitor"] = None if monitor is None else monitor.to_dict()
     if not force:
         reused = _reuse(directory, name, key)
         if reused is not None:
             return reused
-    ctl = controller_function(law, name=name)
+    ctl = controller_function(law, name=name, monitor=monitor)
     _c_names([n for n, _ in ctl.parameters], "parameter names")
     _c_names([c.name for c in ctl.inputs + ctl.outputs + ctl.states], "signal names")
     with tempfile.TemporaryDirectory(prefix="bondsynth-codegen-") as tmp:

@@ -120,7 +120,7 @@ def simulate_model(graph: BondGraph, directory: str | Path,
                        controller_parameters=setup.parameters, xc0=setup.xc0,
                        measured=setup.measured, commands=setup.commands,
                        controller_state_names=setup.state_names, engine=engine,
-                       build_dir=build, plant=plant,
+                       build_dir=build, plant=plant, fault_names=setup.fault_names,
                        progress=(lambda f, n=name: progress(n, f)) if progress else None)
         values = dict(zip(plant.parameters, parameter_vector(plant, graph,
                                                              dict(scenario.mismatch))))

@@ -68,6 +68,8 @@ class ControllerSetup:
     predictions : tuple of (str, sympy.Expr)
         Signals and the law predicts for them on quasi-static samples (the
         master's command under coordination: the haptic property).
+    fault_names : sequence of str or None
+        Names of the controller's fault flags, in order (the simulation reports them).
     """
 
     controller: Any
@@ -83,6 +85,7 @@ class ControllerSetup:
     plot_scales: Mapping[str, float] | None = None
     law: Any = None
     predictions: tuple = ()
+    fault_names: Sequence[str] | None = None
 
 
 def audit_storage(law, graph: BondGraph) -> sympy.Expr | None:
@@ -194,4 +197,4 @@ def synthesized_controller(law, graph: BondGraph, directory, *,
                            commands=tuple(c.name for c in law.commands), state_names=tuple(states),
                            storage=audit_storage(law, graph), error=error, flywheel=flywheel,
                            law=law, predictions=tuple(predictions), plot=plot,
-                           plot_scales=scales)
+                           plot_scales=scales, fault_names=tuple(ctl.fault_names))

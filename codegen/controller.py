@@ -62,8 +62,12 @@ A site is skipped when the sympy assumptions prove it safe for *every real
 value* of its free symbols (e.g. ``sqrt(Abs(z))``) — parameters are inputs, so
 their declared positivity is not relied on. The flags present are those with
 at least one site (``non_finite`` always; ``flywheel_low`` with a flywheel).
-If any flag other than ``flywheel_low`` is set, the step **falls back**: every
-command is 0 (zero effort) and ``xc_next = xc`` (the state is held). Once a
+With ``monitor=`` (:mod:`codegen.monitor`, off by default) the step also
+integrates the supply rate as a runtime passivity observer: extra state entries
+and the report-only flag ``passivity_observer``.
+If any flag other than ``flywheel_low`` or ``passivity_observer`` is set, the
+step **falls back**: every command is 0 (zero effort) and ``xc_next = xc`` (the
+state is held). Once a
 value is non-finite, the other flags of that step may differ between double
 and exact arithmetic (a NaN compares false); the fallback is the same.
 
@@ -136,6 +140,8 @@ FAULTS = {
     "inverse_trig_domain": "asin or acos of a number outside [-1, 1]",
     "non_finite": "an intermediate value is Inf or NaN (overflow)",
     "flywheel_low": "a flywheel's energy would become <= 0; its speed is set to 0",
+    "passivity_observer": "the observed energy W(0) + T*sum(s) is below 0 (codegen.monitor; "
+                          "a report, the step does not fall back)",
 }
 #: Flags that make the step fall back to zero commands and a held state.
 SINGULAR = ("division_by_zero", "negative_sqrt", "log_domain", "inverse_trig_domain",
@@ -714,7 +720,7 @@ def _count_flops(f) -> int:
     return sum(1 for k in range(f.n_instructions()) if f.instruction_id(k) not in skip)
 
 
-def controller_function(law, *, name: str | None = None) -> ControllerFunction:
+def controller_function(law, *, name: str | None = None, monitor=None) -> ControllerFunction:
     """The controller step of ``law`` as one named CasADi Function.
 
     Parameters
@@ -724,6 +730,10 @@ def controller_function(law, *, name: str | None = None) -> ControllerFunction:
     name : str, keyword-only, optional
         Base name (a C identifier); default ``law.name``. The Function is
         ``<name>_step``.
+    monitor : codegen.monitor.PassivityObserver, keyword-only, optional
+        Adds the runtime passivity observer (off by default): extra entries at
+        the end of ``xc`` (the last is ``observed_energy``) and the flag
+        ``passivity_observer`` at the end of ``fault``.
 
     Returns
     -------
@@ -758,20 +768,31 @@ def controller_function(law, *, name: str | None = None) -> ControllerFunction:
     _check_law(law)
     ny, np_ = len(law.measured), len(law.parameters)
     nx = len(law.states) + len(law.estimates) + 1
-    y, xc, p = ca.SX.sym("y", ny), ca.SX.sym("xc", nx), ca.SX.sym("p", np_)
-    u, xn, flags, guards = _step(law, _SX(), [y[i] for i in range(ny)],
-                                 [xc[i] for i in range(nx)], [p[i] for i in range(np_)])
+    nm = 0 if monitor is None else len(monitor.state_names)
+    y, xc, p = ca.SX.sym("y", ny), ca.SX.sym("xc", nx + nm), ca.SX.sym("p", np_)
+    ys, xcs, ps = [y[i] for i in range(ny)], [xc[i] for i in range(nx + nm)], \
+        [p[i] for i in range(np_)]
+    u, xn, flags, guards = _step(law, _SX(), ys, xcs[:nx], ps)
+    if monitor is not None:               # codegen.monitor: the passivity observer
+        extra, flags["passivity_observer"] = monitor.extend(law, ys, xcs[:nx], xcs[nx:], ps, u)
+        xn = list(xn) + extra
     fn = ca.Function(f"{name}_step", [y, xc, p],
                      [ca.densify(ca.vertcat(*u)) if u else ca.SX(0, 1),
                       ca.densify(ca.vertcat(*xn)),
                       ca.densify(ca.vertcat(*flags.values()))],
                      ["y", "xc", "p"], ["u", "xc_next", "fault"], {"cse": True})
     inputs, outputs, states = _channels(law)
+    initial = _initial_state(law)
+    if monitor is not None:
+        states += tuple(Channel(n, "J" if n == "observed_energy" else "",
+                                "passivity observer (codegen.monitor)")
+                        for n in monitor.state_names)
+        initial += (0.0,) * nm
     return ControllerFunction(
         name=name, function=fn, inputs=inputs, outputs=outputs, states=states,
         faults=tuple(Channel(n, "", FAULTS[n]) for n in flags),
         parameters=tuple((str(s), float(v)) for s, v in law.parameters),
-        initial_state=_initial_state(law), sample_period=float(law.sample_period),
+        initial_state=initial, sample_period=float(law.sample_period),
         flops=_count_flops(fn), guards=guards)
 
 

@@ -107,6 +107,9 @@ class Metrics:
     state_min : float or None
     faults : int
         Samples with a nonzero fault flag.
+    fault_flags : tuple of (str, int)
+        Each flag the controller raised and on how many samples (the
+        trajectory's ``fault`` names; codegen.faults scenarios report them).
     agreements : tuple of dict
         :class:`Agreement` records of predicted laws on quasi-static samples
         (the haptic property), added by the caller.
@@ -138,6 +141,7 @@ class Metrics:
     state_min: float | None = None
     faults: int = 0
     agreements: tuple = ()
+    fault_flags: tuple = ()
 
     def describe(self) -> str:
         """The metrics as a short table."""
@@ -146,10 +150,13 @@ class Metrics:
                  f"second {self.cpu_real_time_factor:.3g})"]
         for key, value in self.to_dict().items():
             if key in ("model", "scenario", "duration", "real_time_factor",
-                       "cpu_real_time_factor", "agreements") or value is None:
+                       "cpu_real_time_factor", "agreements", "fault_flags") or value is None:
                 continue
             shown = f"{value:.6g}" if isinstance(value, float) else str(value)
             lines.append(f"  {key:18s} {shown}")
+        if self.fault_flags:
+            lines.append("  fault flags        " + ", ".join(f"{n} on {k} samples"
+                                                         for n, k in self.fault_flags))
         for a in self.agreements:
             rms = a.get("rms_relative")
             lines.append(f"  agreement          {a['signal']}: " + (
@@ -166,6 +173,7 @@ class Metrics:
                 value = None
             out[key] = value
         out["agreements"] = [dict(a) for a in self.agreements]
+        out["fault_flags"] = dict(self.fault_flags)
         return out
 
 
@@ -318,6 +326,10 @@ def compute_metrics(trajectory, *, error: str | None = None, settle: float = 0.0
         fields.update(state_output=state, state_min=float(trajectory.column(state, "xc").min()))
     if trajectory.fault.size:
         fields["faults"] = int(np.count_nonzero(np.any(trajectory.fault != 0, axis=1)))
+        fields["fault_flags"] = tuple(
+            (n, int(np.count_nonzero(trajectory.fault[:, i])))
+            for i, n in enumerate(trajectory.names.get("fault", ()))
+            if np.any(trajectory.fault[:, i]))
     return Metrics(**fields)
 
 

@@ -15,6 +15,8 @@ simulation (:func:`codegen.simulate.simulate`)::
     mismatch = { A_p = 6.6e-4 }          # plant-only parameter values
     noise = { P_L = 1.0e4 }              # std of seeded Gaussian sensor noise
     quantisation = { q = 1.0e-5 }        # sensor resolution
+    faults = { delay = { samples = 1 } } # injected faults (codegen.faults)
+    default = false                      # not in a full run's default set
 
 ``inputs`` gives each **exogenous** input (not a command: the controller sets
 those) as an expression in ``t``, the states, the declared outputs and the
@@ -70,6 +72,7 @@ from bondgraph.expressions import parse_expression
 from bondgraph.parameters import evaluate
 
 from .errors import CodegenError, ScenarioError
+from .faults import Faults, read_faults
 from .plant import TIME, Plant
 
 __all__ = ["Scenario", "read_scenario", "read_scenarios", "default_scenarios", "initial_state",
@@ -80,7 +83,7 @@ DEFAULT_PLANT_RATE = 10000.0
 
 #: The keys a scenario table may have.
 KEYS = ("description", "duration", "plant_rate", "settle", "seed", "inputs", "initial",
-        "mismatch", "noise", "quantisation", "quasi_static")
+        "mismatch", "noise", "quantisation", "quasi_static", "faults", "default")
 
 
 def _frozen(mapping) -> Mapping:
@@ -117,6 +120,10 @@ class Scenario:
         signals: outputs, states, commands, ``t``.
     source : str or None
         The model file.
+    faults : codegen.faults.Faults
+        Injected faults (the ``faults`` key; empty by default).
+    default : bool
+        Whether a full run simulates it (the ``default`` key, default true).
     """
 
     name: str
@@ -132,6 +139,8 @@ class Scenario:
     quantisation: Mapping[str, float] = field(default_factory=lambda: _frozen({}))
     quasi_static: Any = None
     source: str | None = None
+    faults: Faults = field(default_factory=Faults)
+    default: bool = True
 
     def describe(self) -> str:
         """The scenario as a few lines of text."""
@@ -143,6 +152,8 @@ class Scenario:
                              ("noise", self.noise), ("quantisation", self.quantisation)):
             if table:
                 lines.append(f"  {title}: " + ", ".join(f"{k} = {v:g}" for k, v in table.items()))
+        if not self.faults.empty:
+            lines += ["  fault: " + line for line in self.faults.describe().splitlines()]
         return "\n".join(lines)
 
     def to_dict(self) -> dict[str, Any]:
@@ -152,12 +163,14 @@ class Scenario:
                 "inputs": {k: str(v) for k, v in self.inputs.items()},
                 "initial": dict(self.initial), "mismatch": dict(self.mismatch),
                 "noise": dict(self.noise), "quantisation": dict(self.quantisation),
-                "quasi_static": None if self.quasi_static is None else str(self.quasi_static)}
+                "quasi_static": None if self.quasi_static is None else str(self.quasi_static),
+                "faults": self.faults.to_dict(), "default": self.default}
 
 
 def default_scenarios(graph: BondGraph) -> tuple[str, ...]:
-    """The scenarios a full run simulates: all of them, in file order."""
-    return tuple(graph.scenarios)
+    """The scenarios a full run simulates: all but those with ``default = false``, in file order."""
+    return tuple(name for name, spec in graph.scenarios.items()
+                 if not (isinstance(spec, Mapping) and spec.get("default", True) is False))
 
 
 def read_scenarios(graph: BondGraph, plant: Plant) -> tuple[Scenario, ...]:
@@ -277,12 +290,16 @@ class _Reader:
                 quasi = parse_expression(quasi, names)
             except ParseError as exc:
                 raise self.fail("quasi_static", f"{exc}") from None
+        default = spec.get("default", True)
+        if not isinstance(default, bool):
+            raise self.fail("default", f"expected true or false, found {default!r}")
+        faults = read_faults(spec.get("faults", {}), graph=graph, plant=plant, fail=self.fail)
         return Scenario(name=name, description=description, duration=duration,
                         plant_rate=plant_rate, settle=settle, seed=seed,
                         inputs=_frozen(inputs), initial=_frozen(initial),
                         mismatch=_frozen(mismatch), noise=_frozen(noise),
                         quantisation=_frozen(quantisation), quasi_static=quasi,
-                        source=graph.source)
+                        source=graph.source, faults=faults, default=default)
 
     def inputs(self, table: Mapping) -> dict[str, sympy.Expr]:
         plant = self.plant

@@ -76,6 +76,7 @@ ODEs I*, sec. II.1 (RK4). The first seed's simulation set-up:
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import hashlib
 import math
 import os
@@ -93,7 +94,8 @@ from bondgraph import BondGraph
 
 from .cbuild import (CompiledFunction, GeneratedCode, build_shared, dynamic_memory_calls,
                      generate_c, load)
-from .errors import CodegenError
+from .errors import CodegenError, ScenarioError
+from .faults import controller_initial, faulted_plant, released_inputs, sensor_sources
 from .plant import Plant, parameter_vector, plant_from_graph, plant_measure, rk4_substep
 from .scenario import Scenario, initial_state, read_scenario, sampling, sensor_errors
 
@@ -221,6 +223,28 @@ class Trajectory:
             out[key] = getattr(self, key).tolist()
         return out
 
+    def plot(self, names=None, *, ax=None, path=None):
+        """Plot the signals ``names`` (default: states and outputs) in one call: a ``Figure``.
+
+        See :func:`codegen.plots.plot_trajectory`, which this calls.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from types import MappingProxyType
+        >>> t, z = np.linspace(0.0, 1.0, 11), np.zeros((11, 0))
+        >>> run = Trajectory(model="m", scenario="s", engine="c", t=t, x=t[:, None], y=z, u=z,
+        ...                  w=z, xc=z, fault=z, outputs=z, integrals=z,
+        ...                  names=MappingProxyType({"x": ("q_K",)}),
+        ...                  units=MappingProxyType({"x": ("m",)}), period=0.1, substeps=10,
+        ...                  wall_time=0.001)
+        >>> run.plot().axes[0].get_ylabel()
+        'q_K [m]'
+        """
+        from .plots import plot_trajectory
+
+        return plot_trajectory(self, names, ax=ax, path=path)
+
 
 # --------------------------------------------------------------------------- controller
 @dataclass(frozen=True)
@@ -310,6 +334,7 @@ class _Setup:
     xc0: np.ndarray
     measured_index: np.ndarray
     noise: np.ndarray                  # (N+1, n_y)
+    sources: np.ndarray                # (N+1, n_y) sample whose sensor value y_k carries
     quant: np.ndarray                  # (n_y,)
     integrals: tuple[str, ...]
     measured: tuple[str, ...]
@@ -318,7 +343,7 @@ class _Setup:
 
 
 def _setup(graph, controller, scenario, *, controller_parameters, xc0, measured, commands,
-           integrals, sample_rate, controller_state_names, plant) -> _Setup:
+           integrals, sample_rate, controller_state_names, plant, fault_names=None) -> _Setup:
     ctrl = _check_controller(controller)
     where = graph.source or f"model '{graph.name}'"
     if plant is None:
@@ -330,6 +355,11 @@ def _setup(graph, controller, scenario, *, controller_parameters, xc0, measured,
         scenario = read_scenario(graph, scenario, plant)
     if not isinstance(scenario, Scenario):
         raise CodegenError(f"scenario {scenario!r}: expected a scenario name or a Scenario")
+    faults = scenario.faults               # injected faults (codegen.faults)
+    plant = faulted_plant(graph, plant, faults)
+    if faults.release is not None:
+        scenario = dataclasses.replace(scenario, inputs=MappingProxyType(
+            released_inputs(graph, scenario.inputs, faults.release)))
     control = graph.control if isinstance(graph.control, Mapping) else {}
     if measured is None:
         measured = control.get("measured")
@@ -376,13 +406,21 @@ def _setup(graph, controller, scenario, *, controller_parameters, xc0, measured,
         raise CodegenError(f"controller_state_names has {len(names)} names; xc has "
                            f"{ctrl.n_xc} entries")
     noise, quant = sensor_errors(scenario, measured, steps + 1)
+    where_s = {"source": scenario.source, "scenario": scenario.name}
+    xc_init = controller_initial(faults, xc_init, names, **where_s)
+    sources = sensor_sources(faults, measured, samples=steps + 1, period=period, **where_s)
+    if fault_names is None:
+        fault_names = tuple(f"fault{i}" for i in range(ctrl.n_f))
+    if len(fault_names) != ctrl.n_f:
+        raise CodegenError(f"fault_names has {len(fault_names)} names; the controller's fault "
+                           f"has {ctrl.n_f} entries")
     return _Setup(plant=plant, scenario=scenario, controller=ctrl, period=period,
                   substeps=substeps, samples=steps + 1, p_plant=p_plant, p_ctrl=p_ctrl,
                   x0=initial_state(graph, plant, scenario, p_plant), xc0=xc_init,
                   measured_index=np.array([plant.outputs.index(m) for m in measured],
                                           dtype=np.int64),
-                  noise=noise, quant=quant, integrals=integrals, measured=measured,
-                  state_names=names, fault_names=tuple(f"fault{i}" for i in range(ctrl.n_f)))
+                  noise=noise, sources=sources, quant=quant, integrals=integrals,
+                  measured=measured, state_names=names, fault_names=tuple(fault_names))
 
 
 # --------------------------------------------------------------------------- engines
@@ -426,10 +464,13 @@ def _python_loop(s: _Setup, progress) -> _Buffers:
     h = s.period / s.substeps
     last = s.samples - 1
     marks = _marks(s.samples)
+    raw = np.zeros((s.samples, len(s.measured)))
+    columns = np.arange(len(s.measured))
     for k in range(s.samples):
         t = k * s.period
         z = np.asarray(measure(xa[:nx], u, w_held, t, s.p_plant)[0]).reshape(-1)
-        y = _sensor(z[s.measured_index] + s.noise[k], s.quant)
+        raw[k] = _sensor(z[s.measured_index] + s.noise[k], s.quant)
+        y = raw[s.sources[k], columns]
         out = ctrl(y, xc, s.p_ctrl)
         u_new, xc_new, fault = (np.asarray(v, dtype=float).reshape(-1) for v in out)
         if not (np.all(np.isfinite(u_new)) and np.all(np.isfinite(xc_new))):
@@ -495,6 +536,7 @@ CASADI_SYMBOL_EXPORT long long {p}_simulate(
     casadi_real* xa, casadi_real* xc, casadi_real* u,
     long long k0, long long count, long long last, casadi_real period, long long substeps,
     const casadi_real* noise, const casadi_real* quant, const long long* meas,
+    const long long* src, casadi_real* raw,
     casadi_real* out_xa, casadi_real* out_y, casadi_real* out_u, casadi_real* out_w,
     casadi_real* out_xc, casadi_real* out_fault, casadi_real* out_z, int* status) {{
   const casadi_real* m_arg[{m_arg}];
@@ -520,8 +562,9 @@ CASADI_SYMBOL_EXPORT long long {p}_simulate(
     for (i = 0; i < BS_NY; ++i) {{
       casadi_real v = z[meas[i]] + noise[j * BS_NY + i];
       if (quant[i] > 0) v = quant[i] * round(v / quant[i]);
-      y[i] = v;
+      raw[k * BS_NY + i] = v;
     }}
+    for (i = 0; i < BS_NY; ++i) y[i] = raw[src[k * BS_NY + i] * BS_NY + i];  /* sensor faults */
     c_arg[0] = y; c_arg[1] = xc; c_arg[2] = pc;
     c_res[0] = u_new; c_res[1] = xc_new; c_res[2] = fault;
     if (ctrl(c_arg, c_res, c_iw, c_w, c_mem)) {{ *status = 2; return j; }}
@@ -582,7 +625,12 @@ class _NativeLoop:
 
     def __init__(self, s: _Setup, directory: Path):
         plant = s.plant
-        digest = hashlib.sha256(repr((plant.to_dict(), s.scenario.to_dict(), s.integrals,
+        # what the generated code depends on: the equations and the input laws, not the
+        # parameter values or the mismatch (they reach the loop as its parameter vector),
+        # so a sweep over plant parameters reuses one built loop
+        code_of = {k: v for k, v in plant.to_dict().items() if k != "values"}
+        laws = {k: str(v) for k, v in s.scenario.inputs.items()}
+        digest = hashlib.sha256(repr((code_of, laws, s.integrals, len(s.measured),
                                       s.controller.n_y, s.controller.n_xc, s.controller.n_u,
                                       s.controller.n_f)).encode("utf-8")).hexdigest()[:10]
         prefix = f"bs_{''.join(c if c.isalnum() else '_' for c in plant.model)}_{digest}"
@@ -606,7 +654,8 @@ class _NativeLoop:
         fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
                        _REAL_P, ctypes.c_int, _REAL_P, _REAL_P, _REAL_P, _REAL_P, _REAL_P,
                        _INT, _INT, _INT, ctypes.c_double, _INT, _REAL_P, _REAL_P,
-                       ctypes.POINTER(_INT), _REAL_P, _REAL_P, _REAL_P, _REAL_P, _REAL_P,
+                       ctypes.POINTER(_INT), ctypes.POINTER(_INT), _REAL_P,
+                       _REAL_P, _REAL_P, _REAL_P, _REAL_P, _REAL_P,
                        _REAL_P, _REAL_P, ctypes.POINTER(ctypes.c_int)]
         self.fn = fn
         self._library = library
@@ -667,6 +716,8 @@ def _c_loop(s: _Setup, directory: Path, progress) -> tuple[_Buffers, tuple, floa
     noise = np.ascontiguousarray(s.noise)
     quant = np.ascontiguousarray(np.concatenate([s.quant, [0.0]]))
     meas = np.ascontiguousarray(np.concatenate([s.measured_index, [0]]).astype(np.int64))
+    src = np.ascontiguousarray(np.concatenate([s.sources.reshape(-1), [0]]).astype(np.int64))
+    raw = np.zeros(s.samples * len(s.measured) + 1)
     status = ctypes.c_int(0)
     bounds = sorted(_marks(s.samples))
     start, wall, cpu = 0, 0.0, 0.0
@@ -687,6 +738,7 @@ def _c_loop(s: _Setup, directory: Path, progress) -> tuple[_Buffers, tuple, floa
                     start, count, s.samples - 1, s.period, s.substeps,
                     noise[start:].ctypes.data_as(_REAL_P), _ptr(quant),
                     meas.ctypes.data_as(ctypes.POINTER(_INT)),
+                    src.ctypes.data_as(ctypes.POINTER(_INT)), _ptr(raw),
                     at(b.xa), at(b.y), at(b.u), at(b.w), at(b.xc), at(b.fault), at(b.z),
                     ctypes.byref(status))
             t0, c0 = time.perf_counter(), time.process_time()
@@ -715,8 +767,14 @@ def simulate(graph: BondGraph, controller, scenario: str | Scenario, *,
              integrals: Sequence[str] | None = None, sample_rate: float | None = None,
              controller_state_names: Sequence[str] | None = None, engine: str = "c",
              build_dir: str | os.PathLike | None = None, plant: Plant | None = None,
-             progress: Callable[[float], None] | None = None) -> Trajectory:
+             progress: Callable[[float], None] | None = None,
+             fault_names: Sequence[str] | None = None) -> Trajectory:
     """Simulate a sampled controller on the plant of ``graph`` in a scenario.
+
+    The scenario's ``faults`` (:mod:`codegen.faults`) are applied: plant-side
+    and actuator-side ones to the plant's equations, sensor-side ones
+    (dropout, delay) between the plant's outputs and ``y`` — the trajectory's
+    ``y`` is what the controller received — and ``controller_state`` to ``xc0``.
 
     Parameters
     ----------
@@ -749,6 +807,9 @@ def simulate(graph: BondGraph, controller, scenario: str | Scenario, *,
         An already built plant of ``graph`` (saves its derivation).
     progress : callable, keyword-only, optional
         Called with the fraction done (0..1] after each tenth of the run.
+    fault_names : sequence of str, keyword-only, optional
+        Names of the entries of ``fault`` (default ``fault0, fault1, ...``;
+        ``ControllerFunction.fault_names`` for a generated controller).
 
     Returns
     -------
@@ -768,7 +829,7 @@ def simulate(graph: BondGraph, controller, scenario: str | Scenario, *,
     s = _setup(graph, controller, scenario, controller_parameters=controller_parameters,
                xc0=xc0, measured=measured, commands=commands, integrals=integrals,
                sample_rate=sample_rate, controller_state_names=controller_state_names,
-               plant=plant)
+               plant=plant, fault_names=fault_names)
     if engine == "python":
         t0, c0 = time.perf_counter(), time.process_time()
         b = _python_loop(s, progress)
