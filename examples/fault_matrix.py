@@ -64,7 +64,11 @@ NOTES = {
         "the audit and the observer stay >= 0",
     ("pneumatic_teleop_1dof", "fault_tank_low"):
         "with 0.125 J in the tank (below the emergency threshold) the loop still generates "
-        "about 5 J: the emergency mode does not stop all of it",
+        "about 5 J by this balance. Not necessarily a breach of the certificate: in "
+        "emergency mode the certificate (synthesis/tank_certificate.py) bounds the "
+        "UN-amplified supply (F_bar_d = F_tilde_d = 0), while this balance integrates the "
+        "amplified s_p, so it also counts the amplification power the controller no longer "
+        "applies (not separated here)",
 }
 
 
@@ -106,8 +110,10 @@ def run_model(model: str, build: Path) -> dict:
     ctl = controller_function(law, monitor=monitor)
     plant = plant_from_graph(graph, commands=[c.name for c in law.commands])
     supply = graph.control["supply"]
-    error = next((str(s.result.output) for s in law.steps
-                  if hasattr(s.result, "output") and hasattr(s.result, "gain")), None) \
+    found = dict(law.results).get("coordination_output")
+    error = (str(found) if found is not None else None) or next(
+        (str(s.result.output) for s in law.steps
+         if hasattr(s.result, "output") and hasattr(s.result, "gain")), None) \
         or default_error_output(graph)
     nominal = default_scenarios(graph)[0]
     names = [nominal] + [n for n in graph.scenarios if n.startswith("fault_")]

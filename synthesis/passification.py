@@ -525,7 +525,9 @@ def passify_valve(graph: BondGraph, *, valve: str, B, A, gamma_v, g2=0,
     if xv in k_q.free_symbols or k_q.has(sympy.Piecewise) or k_q.has(sympy.sign):
         raise SynthesisError(f"{where}: {el.label}: at zero load the flow {no_load} is not "
                              f"linear in {xv}; the passification needs Q_L = K_q*{xv} at "
-                             "P_L = 0")
+                             "P_L = 0 with one gain K_q (a gain that depends on sgn(x_v), as "
+                             "for a single-rod cylinder, would make the storage W_v jump where "
+                             "x_v changes sign)")
     if k_q.is_positive is not True:
         raise SynthesisError(f"{where}: {el.label}: the no-load flow gain K_q = {k_q} is not "
                              "shown positive (check the parameters' assumptions and the "
