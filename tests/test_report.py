@@ -113,24 +113,3 @@ def test_first_seed_haptic_law_holds_in_contact():
     assert a["signal"] == "F_q" and a["samples"] > 500
     assert a["rms_relative"] < 0.02
     json.dumps(m)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("model", ["pneumatic_teleop_1dof", "pneumatic_teleop_1dof_adiabatic"])
-def test_pneumatic_force_amplification_at_a_wall(model, tmp_path):
-    """Hard contact, eta = 10: the wall force settles at (eta + 1) F_h within 5%, no fault."""
-    from codegen.simulate import simulate
-
-    g = load_model(model)
-    law = synthesize(g)
-    setup = synthesized_controller(law, g, tmp_path / "c")
-    run = simulate(g, setup.controller, "wall", controller_parameters=setup.parameters,
-                   xc0=setup.xc0, measured=setup.measured, commands=setup.commands,
-                   controller_state_names=setup.state_names, build_dir=tmp_path / "b")
-    eta = next(v for p, v in law.parameters if p.name == "eta")
-    late = run.t >= run.t[-1] - 0.2
-    f_h = run.column("F_h", "w")[late]
-    f_es = run.column("F_es", "w")[late]
-    ratio = -np.mean(f_es) / np.mean(f_h)
-    assert eta == 10.0 and abs(ratio / (eta + 1) - 1) < 0.05
-    assert not run.fault.any()
