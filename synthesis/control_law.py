@@ -217,7 +217,7 @@ class ControlLaw:
     def to_latex(self) -> str:
         """The definitions, updates and commands as a LaTeX ``aligned`` block."""
         rows = [rf"{sympy.latex(d.symbol)} &:= {sympy.latex(d.expr)}" for d in self.definitions]
-        rows += [rf"\hat{{\dot{{w}}}}_{{{sympy.latex(e.symbol)}}} &\approx \tfrac{{d}}{{dt}}"
+        rows += [rf"{sympy.latex(e.symbol)} &\approx \tfrac{{d}}{{dt}}"
                  rf"\left({sympy.latex(e.of)}\right)" for e in self.estimates]
         rows += [rf"\dot{{{sympy.latex(s.symbol)}}} &= {sympy.latex(s.derivative)}"
                  for s in self.states]

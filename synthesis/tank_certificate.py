@@ -168,6 +168,10 @@ class TankCertificate:
                 "checks": list(self.checks), "stated": list(self.stated),
                 "defects": list(self.defects)}
 
+    def _repr_latex_(self) -> str:
+        """Jupyter's LaTeX rendering: :meth:`to_latex` as display math."""
+        return "$$" + self.to_latex() + "$$"
+
     def to_latex(self) -> str:
         """The storage and each mode's balance as a LaTeX ``aligned`` block."""
         rows = [rf"W &= {sympy.latex(self.storage.expr)}"]

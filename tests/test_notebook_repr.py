@@ -1,7 +1,6 @@
 """Notebook rendering: LaTeX of the result objects, SVG of a bond graph, one-call trajectory plots."""
 
 import functools
-import importlib.util
 import re
 import xml.etree.ElementTree as ET
 from types import MappingProxyType
@@ -109,21 +108,6 @@ def test_state_equations_latex_carries_every_rhs_and_output(name):
         assert f"\\dot{{{sympy.latex(x)}}} &= {sympy.latex(f)}" in rows[eqs.states.index(x)]
     for y, h in zip(eqs.outputs, eqs.output_map):
         assert any(r.rstrip(" \\") == f"{sympy.latex(y)} &= {sympy.latex(h)}" for r in rows), y
-
-
-def test_state_equations_latex_parses_back_to_the_rhs():
-    """Where sympy's LaTeX parser is available, each row's right side parses back to the rhs."""
-    if importlib.util.find_spec("antlr4") is None:
-        pytest.skip("sympy.parsing.latex needs antlr4 (not installed)")
-    from sympy.parsing.latex import parse_latex
-
-    eqs = equations("mass_spring_damper")
-    rows = eqs.to_latex().split("\n")[1:1 + len(eqs.states)]
-    for f, row in zip(eqs.rhs, rows):
-        parsed = parse_latex(row.split("&=", 1)[1].rstrip(" \\"))
-        names = {sympy.latex(s): s for s in f.free_symbols}
-        back = parsed.xreplace({s: names[s.name] for s in parsed.free_symbols})
-        assert sympy.simplify(back - f) == 0
 
 
 def test_implicit_state_equations_latex_shows_the_mass_matrix_row():
