@@ -94,6 +94,19 @@ def simulate_model(graph: BondGraph, directory: str | Path,
     CodegenError
         No scenario, a scenario that cannot be read, or a run that fails.
     """
+    out = Path(directory)
+    existed = out.exists()
+    try:
+        return _simulate_model(graph, out, controller_factory, scenarios=scenarios,
+                               engine=engine, progress=progress)
+    except BaseException:
+        if not existed and out.exists():       # nothing half-written is left behind
+            import shutil
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+
+
+def _simulate_model(graph, out: Path, controller_factory, *, scenarios, engine, progress):
     from codegen.errors import CodegenError
     from codegen.metrics import compute_metrics, storage_values, supply_integral, write_metrics
     from codegen.plant import parameter_vector, plant_from_graph
@@ -108,7 +121,6 @@ def simulate_model(graph: BondGraph, directory: str | Path,
         raise CodegenError(f"{graph.source or graph.name}: the model declares no scenario; add "
                            f"a [scenarios.<name>] table (see codegen.scenario)")
     plant = plant_from_graph(graph, commands=setup.commands)
-    out = Path(directory)
     build = out / ".build"
     control = graph.control if isinstance(graph.control, Mapping) else {}
     supply = control.get("supply") if control.get("supply") in plant.outputs else None

@@ -167,6 +167,11 @@ def flywheel_step(b, spec):
     if mc not in {p.element for p in b.graph.ports if p.role == PortRole.COMMAND}:
         raise SynthesisError(f"{b.src}: [control.{spec.name}].master_command '{mc}' is not a "
                              "command port of the model")
+    if b.graph.element(mc).kind is not ElementKind.SE:
+        raise SynthesisError(f"{b.src}: [control.{spec.name}].master_command '{mc}' is a "
+                             f"{b.graph.element(mc).kind.value}; the master's command must be an "
+                             "effort source (Se: a motor force or torque) on the master's "
+                             "1-junction")
     junction, flow = _master_junction(b, mc)
     vm = flow.xreplace(b.mapping)
     if not isinstance(vm, sympy.Symbol) or vm not in b.measured.values():

@@ -198,4 +198,7 @@ def _compose(b: _Build):
     parts = [Part(name, cert, weight) for name, cert, weight in b.parts]
     if len(parts) == 1:
         return parts[0].certificate
-    return compose(parts, b.connections, supply=b.closed_supply)
+    try:
+        return compose(parts, b.connections, supply=b.closed_supply)
+    except SynthesisError as exc:
+        raise SynthesisError(f"{b.src}: the closed loop's certificate: {exc}") from None

@@ -276,7 +276,7 @@ def _signal_value(graph: BondGraph, eqs, name: str, rep: dict) -> float | None:
     if expr is None:
         return None
     v = sympy.N(expr.xreplace(rep), 15)
-    return float(v) if v.is_real else None
+    return float(v) if v.is_number and v.is_real else None
 
 
 def _audit(graph: BondGraph, eqs, port_elements: set) -> list[ElementPower]:
@@ -341,10 +341,16 @@ def verify_model(graph: BondGraph, *, samples: int = DEFAULT_SAMPLES, seed: int 
         supply = SupplyRate.from_ports(graph, eqs, scalings=decl["scalings"],
                                        roles=decl["roles"])
     values, ranges, box = _search_domain(graph, eqs)
-    result = verify_passivity(eqs, storage, supply, psi=decl.get("psi"),
-                              assumptions=decl["assume"], samples=samples, seed=seed,
-                              box=box, parameter_values=values, parameter_ranges=ranges,
-                              progress=say)
+    try:
+        result = verify_passivity(eqs, storage, supply, psi=decl.get("psi"),
+                                  assumptions=decl["assume"], samples=samples, seed=seed,
+                                  box=box, parameter_values=values, parameter_ranges=ranges,
+                                  progress=say)
+    except SynthesisError as exc:
+        where = graph.source or f"model '{graph.name}'"
+        if str(exc).startswith(where):
+            raise
+        raise SynthesisError(f"{where}: {exc}") from None
     audit: tuple = ()
     findings: list[str] = []
     if result.counterexample is not None:
@@ -353,7 +359,7 @@ def verify_model(graph: BondGraph, *, samples: int = DEFAULT_SAMPLES, seed: int 
         items = []
         for a in _audit(graph, eqs, {p.element for p in graph.ports}):
             v = sympy.N(a.power.xreplace(rep), 15)
-            val = float(v) if v.is_real else None
+            val = float(v) if v.is_number and v.is_real else None
             items.append(ElementPower(a.label, a.power, a.text, val))
         items.sort(key=lambda a: -(a.value if a.value is not None else float("-inf")))
         audit = tuple(items)
