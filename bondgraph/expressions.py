@@ -73,6 +73,9 @@ RESERVED = frozenset(FUNCTIONS) | {"pi", "t", "e", "f"}
 
 _CONDITION_ARGS = {"where": {0}, "piecewise": "odd"}
 _BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
+#: Operators that chain (``a + b - c``, ``a*b/c``): a chain is one level deep, read without
+#: recursion along it.
+_FAMILY = {ast.Add: "sum", ast.Sub: "sum", ast.Mult: "product", ast.Div: "product"}
 _COMPARE = {ast.Lt: sympy.Lt, ast.LtE: sympy.Le, ast.Gt: sympy.Gt, ast.GtE: sympy.Ge,
             ast.Eq: sympy.Eq, ast.NotEq: sympy.Ne}
 
@@ -153,6 +156,11 @@ def names_in(text: str) -> set[str]:
     return {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)} - called
 
 
+def _short(text: str, limit: int = 80) -> str:
+    """``text``, cut to ``limit`` characters for a message."""
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 class _Converter:
     def __init__(self, text, names, *, where, source):
         self.text = text
@@ -171,6 +179,10 @@ class _Converter:
         seg = ast.get_source_segment(self.text, node)
         return seg if seg is not None else type(node).__name__
 
+    def shown(self, node: ast.AST) -> str:
+        """The source of ``node`` for a message, shortened."""
+        return _short(self.segment(node))
+
     # -- entry --------------------------------------------------------------
     def run(self, *, matrix: bool):
         if not isinstance(self.text, str):
@@ -186,7 +198,8 @@ class _Converter:
         try:
             tree = ast.parse(self.text.strip(), mode="eval")
         except SyntaxError as exc:
-            raise self.fail(f"not a valid expression ({exc.msg}) in {self.text!r}") from None
+            raise self.fail(f"not a valid expression ({exc.msg}) in {_short(self.text)!r}") \
+                from None
         except (ValueError, RecursionError, MemoryError) as exc:
             raise self.fail(f"expression cannot be read ({type(exc).__name__}: "
                             f"{str(exc)[:80]})", self.text[:40]) from None
@@ -195,7 +208,8 @@ class _Converter:
         body = tree.body
         if matrix:
             if not isinstance(body, ast.List):
-                raise self.fail(f"expected a matrix literal [[...], ...], found {self.text!r}")
+                raise self.fail("expected a matrix literal [[...], ...], found "
+                            f"{_short(self.text)!r}")
             return self._matrix(body)
         if isinstance(body, ast.List):
             raise self.fail("a matrix literal is not allowed here; a scalar is expected",
@@ -209,13 +223,18 @@ class _Converter:
             if depth > MAX_DEPTH:
                 raise self.fail(f"expression is nested deeper than {MAX_DEPTH} levels",
                                 self.text[:40] + "...")
-            stack.extend((child, depth + 1) for child in ast.iter_child_nodes(node))
+            family = _FAMILY.get(type(node.op)) if isinstance(node, ast.BinOp) else None
+            for child in ast.iter_child_nodes(node):
+                chained = (family is not None and child is node.left
+                           and isinstance(child, ast.BinOp)
+                           and _FAMILY.get(type(child.op)) == family)
+                stack.append((child, depth if chained else depth + 1))
 
     def _matrix(self, node: ast.List):
         rows = []
         for row in node.elts:
             if not isinstance(row, ast.List):
-                raise self.fail(f"matrix rows must be lists, found {self.segment(row)!r}")
+                raise self.fail(f"matrix rows must be lists, found {self.shown(row)!r}")
             rows.append([self.scalar(x) for x in row.elts])
         if not rows or not rows[0]:
             raise self.fail("matrix literal is empty")
@@ -237,18 +256,18 @@ class _Converter:
                 return -self.scalar(node.operand)
             if isinstance(node.op, ast.UAdd):
                 return self.scalar(node.operand)
-            raise self.fail(f"operator {self.segment(node)!r} is not allowed here; "
+            raise self.fail(f"operator {self.shown(node)!r} is not allowed here; "
                             "'not' only inside a condition of where/piecewise")
         if isinstance(node, ast.Call):
             return self._call(node)
         if isinstance(node, (ast.Compare, ast.BoolOp)):
-            raise self.fail(f"comparison {self.segment(node)!r} is allowed only as the "
+            raise self.fail(f"comparison {self.shown(node)!r} is allowed only as the "
                             "condition of where(...) or piecewise(...)", self.segment(node))
         if isinstance(node, ast.List):
-            raise self.fail(f"a matrix literal is not allowed here ({self.segment(node)!r})",
+            raise self.fail(f"a matrix literal is not allowed here ({self.shown(node)!r})",
                             self.segment(node))
         what = _NODE_NAMES.get(type(node), f"{type(node).__name__} expressions")
-        raise self.fail(f"{what} are not allowed ({self.segment(node)!r}); use only numbers, "
+        raise self.fail(f"{what} are not allowed ({self.shown(node)!r}); use only numbers, "
                         "declared names, + - * / ** and the functions "
                         + ", ".join(FUNCTIONS), self.segment(node))
 
@@ -256,11 +275,11 @@ class _Converter:
         v = node.value
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             kind = "strings" if isinstance(v, (str, bytes)) else f"the constant {v!r}"
-            raise self.fail(f"{kind} are not allowed in expressions ({self.segment(node)!r})",
+            raise self.fail(f"{kind} are not allowed in expressions ({self.shown(node)!r})",
                             self.segment(node))
         if isinstance(v, float):
             if not math.isfinite(v):
-                raise self.fail(f"number {self.segment(node)!r} is not finite",
+                raise self.fail(f"number {self.shown(node)!r} is not finite",
                                 self.segment(node))
             return sympy.Rational(self.segment(node).replace("_", ""))
         return sympy.Integer(v)
@@ -278,37 +297,45 @@ class _Converter:
     def _binop(self, node: ast.BinOp):
         op = _BINOPS.get(type(node.op))
         if op is None:
-            raise self.fail(f"operator in {self.segment(node)!r} is not allowed; use + - * / **",
+            raise self.fail(f"operator in {self.shown(node)!r} is not allowed; use + - * / **",
                             self.segment(node))
-        left = self.scalar(node.left)
-        right = self.scalar(node.right)
-        if op == "+":
-            return left + right
-        if op == "-":
-            return left - right
-        if op == "*":
-            return left * right
-        if op == "/":
-            if right == 0:
-                raise self.fail(f"division by zero in {self.segment(node)!r}", self.segment(node))
-            return left / right
-        self._check_power(left, right, node)
-        return left ** right
+        family = _FAMILY.get(type(node.op))
+        if family is None:
+            left = self.scalar(node.left)
+            right = self.scalar(node.right)
+            self._check_power(left, right, node)
+            return left ** right
+        links = []  # the chain a + b - c ..., from its first operator on
+        while isinstance(node, ast.BinOp) and _FAMILY.get(type(node.op)) == family:
+            links.append(node)
+            node = node.left
+        terms = [self.scalar(node)]
+        for link in reversed(links):
+            right = self.scalar(link.right)
+            if isinstance(link.op, ast.Sub):
+                right = -right
+            elif isinstance(link.op, ast.Div):
+                if right == 0:
+                    raise self.fail(f"division by zero in {self.shown(link)!r}",
+                                    self.segment(link))
+                right = 1 / right
+            terms.append(right)
+        return sympy.Add(*terms) if family == "sum" else sympy.Mul(*terms)
 
     def _check_power(self, base, exponent, node):
         if not (base.is_Number and exponent.is_Number):
             if exponent.is_Number and abs(exponent) > 1000:
-                raise self.fail(f"exponent in {self.segment(node)!r} is too large "
+                raise self.fail(f"exponent in {self.shown(node)!r} is too large "
                                 "(at most 1000)", self.segment(node))
             return
         if base == 0 and exponent.is_negative:
-            raise self.fail(f"division by zero in {self.segment(node)!r}", self.segment(node))
+            raise self.fail(f"division by zero in {self.shown(node)!r}", self.segment(node))
         b = abs(base)
         if b in (0, 1):
             return
         bits = abs(float(exponent)) * abs(math.log2(float(b))) if b.is_finite else math.inf
         if not math.isfinite(bits) or bits > MAX_POWER_BITS:
-            raise self.fail(f"power {self.segment(node)!r} is too large (its result would "
+            raise self.fail(f"power {self.shown(node)!r} is too large (its result would "
                             f"exceed {MAX_POWER_BITS} bits)", self.segment(node))
 
     def _call(self, node: ast.Call):
@@ -318,7 +345,7 @@ class _Converter:
             raise self.fail(f"call of '{name}' is not allowed: only {', '.join(FUNCTIONS)} "
                             "may be called", self.segment(node))
         if node.keywords:
-            raise self.fail(f"keyword arguments are not allowed in {self.segment(node)!r}",
+            raise self.fail(f"keyword arguments are not allowed in {self.shown(node)!r}",
                             self.segment(node))
         ctor, lo, hi = FUNCTIONS[func.id]
         n = len(node.args)
@@ -329,7 +356,7 @@ class _Converter:
                 func.id, f"{lo} argument{'s' if lo > 1 else ''}" if hi == lo
                 else f"at least {lo} arguments")
             raise self.fail(f"{func.id}() takes {expected}, found {n} in "
-                            f"{self.segment(node)!r}", self.segment(node))
+                            f"{self.shown(node)!r}", self.segment(node))
         conds = _CONDITION_ARGS.get(func.id, set())
         args = []
         for i, arg in enumerate(node.args):
@@ -338,7 +365,7 @@ class _Converter:
         try:
             return ctor(*args)
         except (TypeError, ValueError) as exc:
-            raise self.fail(f"{func.id}() cannot be applied in {self.segment(node)!r} "
+            raise self.fail(f"{func.id}() cannot be applied in {self.shown(node)!r} "
                             f"({exc})", self.segment(node)) from None
 
     # -- conditions -----------------------------------------------------
@@ -349,7 +376,7 @@ class _Converter:
             for op, a, b in zip(node.ops, terms, terms[1:]):
                 ctor = _COMPARE.get(type(op))
                 if ctor is None:
-                    raise self.fail(f"comparison {self.segment(node)!r} is not allowed; use "
+                    raise self.fail(f"comparison {self.shown(node)!r} is not allowed; use "
                                     "< <= > >= == !=", self.segment(node))
                 rels.append(ctor(a, b))
             return sympy.And(*rels) if len(rels) > 1 else rels[0]
@@ -359,4 +386,4 @@ class _Converter:
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.Not):
             return sympy.Not(self._condition(node.operand))
         raise self.fail(f"expected a condition (a comparison such as x > 0), found "
-                        f"{self.segment(node)!r}", self.segment(node))
+                        f"{self.shown(node)!r}", self.segment(node))

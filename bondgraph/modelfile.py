@@ -94,6 +94,7 @@ _KEYWORDS = frozenset({"and", "or", "not", "if", "else", "for", "in", "is", "lam
                        "break", "continue", "global", "nonlocal", "assert", "yield", "async",
                        "await", "elif"})
 _STATE_PREFIXES = ("p_", "q_", "e_", "f_")
+_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
 def load_model(model: str | Path | None = None) -> BondGraph:
@@ -139,7 +140,12 @@ def loads_model(text: str, *, source: str = "<string>") -> BondGraph:
     graph = reader.read()
     from .validate import validate  # the structural checks, on the finished value
 
-    problems = reader.problems + validate(graph)
+    # a name used only by an expression that failed to parse is not "unused": that
+    # expression's own problem is the one to report
+    problems = reader.problems + [
+        p for p in validate(graph)
+        if not (p.message.startswith("is declared but not used")
+                and p.where.partition(" ")[2].strip("'") in reader.unparsed_names)]
     if problems:
         raise ValidationError(problems, source=source)
     return graph
@@ -153,6 +159,7 @@ class _Reader:
         self.source = source
         self.problems: list[Problem] = []
         self.param_symbols: dict[str, sympy.Symbol] = {}
+        self.unparsed_names: set[str] = set()
 
     def problem(self, where: str, message: str) -> None:
         self.problems.append(Problem(where, message))
@@ -163,6 +170,18 @@ class _Reader:
             self.problem(where, f"expected a table, found {_describe(value)}")
             return {}
         return value
+
+    def unread(self, value: Any) -> None:
+        """Note the names in text that is not read (a failed expression, a skipped table)."""
+        stack = [value]
+        while stack:
+            item = stack.pop()
+            if isinstance(item, str):
+                self.unparsed_names.update(_WORD.findall(item))
+            elif isinstance(item, dict):
+                stack.extend(item.values())
+            elif isinstance(item, list):
+                stack.extend(item)
 
     def name_ok(self, name: str, where: str) -> bool:
         if not isinstance(name, str) or not _IDENT.match(name):
@@ -191,6 +210,7 @@ class _Reader:
             value = parse_expression(text, names, matrix=matrix)
         except ParseError as exc:
             self.problem(where, str(exc))
+            self.unread(text)
             return None
         return Expression(text, value)
 
@@ -392,6 +412,7 @@ class _Reader:
     def read_element(self, name: str, spec: Any, signals) -> Element | None:
         where = f"element '{name}'"
         if not self.name_ok(name, where):
+            self.unread(spec)
             return None
         if not isinstance(spec, dict):
             self.problem(where, f"expected a table with a kind, found {_describe(spec)}")
@@ -399,11 +420,13 @@ class _Reader:
         if "kind" not in spec:
             self.problem(where, "missing key 'kind'; valid kinds are "
                          + ", ".join(k.value for k in ElementKind))
+            self.unread(spec)
             return None
         try:
             kind = ElementKind.parse(spec["kind"])
         except ValueError as exc:
             self.problem(where, str(exc))
+            self.unread(spec)
             return None
         where = f"element '{name}' ({kind.value})"
         allowed = KIND_KEYS[kind] | _COMMON
@@ -515,7 +538,7 @@ class _Reader:
                                                           pname):
                 self.problem(where, f"port name {pname!r} is not an identifier")
                 continue
-            if pkind not in allowed:
+            if not isinstance(pkind, str) or pkind not in allowed:
                 self.problem(where, f"port '{pname}' has kind {pkind!r}; a {kind.value} takes "
                              + " or ".join(f'"{a}"' for a in sorted(allowed)))
                 continue

@@ -168,9 +168,11 @@ class _Validator:
         detectors = {e.name for e in self.g.elements if e.kind.is_detector}
         inputs = {i.name for i in self.g.inputs}
         fed: dict[str, set[str]] = defaultdict(set)
+        badly_fed: set[str] = set()  # targets of a signal whose source is already reported
         for s in self.g.signals:
             where = f"signal '{s.source}' -> '{s.target}'"
-            if s.source not in detectors and s.source not in inputs:
+            valid_source = s.source in detectors or s.source in inputs
+            if not valid_source:
                 self.add(where, f"source '{s.source}' is neither a detector (De, Df) nor a "
                          "declared input; a signal starts at one of them")
             target = self.elements.get(s.target)
@@ -183,11 +185,16 @@ class _Validator:
                 continue
             if s.source in fed[s.target]:
                 self.add(where, "declared twice")
-            fed[s.target].add(s.source)
+            if valid_source:
+                fed[s.target].add(s.source)
+            else:
+                badly_fed.add(s.target)
         for e in self.g.elements:
             if not e.kind.is_modulated:
                 continue
             if not fed[e.name]:
+                if e.name in badly_fed:
+                    continue
                 self.add(_where(e), "is modulated but no signal bond brings it a signal; add "
                          "[[signals]] from a detector or input, or use the unmodulated kind")
                 continue
@@ -261,7 +268,8 @@ class _Validator:
                     if n in params:
                         deps.add_edge(p.name, n)
         cyclic: set[str] = set()
-        for cycle in nx.simple_cycles(deps):
+        order = {name: i for i, name in enumerate(params)}
+        for cycle in _cycles(deps, order):
             cyclic |= set(cycle)
             self.add(f"parameter '{cycle[0]}'", "value depends on itself through "
                      + " -> ".join(cycle + [cycle[0]]))
@@ -305,6 +313,18 @@ class _Validator:
                          f"{n_i} I-port{'s' if n_i != 1 else ''}; one row and column per I-port")
             elif e.mass_matrix.value != e.mass_matrix.value.T:
                 self.add(_where(e), "mass_matrix is not symmetric")
+
+
+def _cycles(deps: nx.DiGraph, order: dict[str, int]):
+    """The simple cycles of ``deps``, each starting at its first declared name (the order
+    networkx finds them in depends on string hashing)."""
+    found = []
+    for cycle in nx.simple_cycles(deps):
+        i = min(range(len(cycle)), key=lambda k: order[cycle[k]])
+        found.append(cycle[i:] + cycle[:i])
+        if len(found) > 20:
+            break
+    return sorted(found, key=lambda c: [order[n] for n in c])
 
 
 def _names_in_tables(table) -> set[str]:

@@ -207,7 +207,7 @@ class _Reader:
             self.fail("[control].steps", f"lists the step '{name}' but there is no table "
                       f"[control.{name}]; add one with a 'procedure' key")
         proc = table.get("procedure")
-        if proc not in PROCEDURES:
+        if not isinstance(proc, str) or proc not in PROCEDURES:
             self.fail(f"[control.{name}]", f"'procedure' must be one of "
                       f"{', '.join(sorted(PROCEDURES))}; found {proc!r}")
         schema = PROCEDURES[proc]
@@ -274,6 +274,8 @@ def read_objective(graph: BondGraph) -> ControlObjective | None:
     if not isinstance(measured, list):
         r.fail("[control].measured", f"expected a list of output names, found {measured!r}")
     for m in measured:
+        if not isinstance(m, str):
+            r.fail("[control].measured", f"expected a list of output names, found {m!r} in it")
         if m not in r.outputs:
             r.fail("[control].measured", f"'{m}' is not a declared output; the controller "
                    f"measures outputs (declared: {', '.join(sorted(r.outputs))})")
