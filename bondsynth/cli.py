@@ -322,7 +322,8 @@ def _cmd_simulate(args) -> int:
         print(f"simulate: {message}", file=sys.stderr, flush=True)
 
     def factory(graph):
-        law = synthesize(graph, progress=progress)
+        quiet = args.quiet or args.json
+        law = synthesize(graph, progress=None if quiet else progress)
         return synthesized_controller(law, graph, Path(args.output) / ".controller")
 
     return cmd_simulate.run(args, controller_factory=factory)
