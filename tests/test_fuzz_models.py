@@ -26,6 +26,7 @@ from pathlib import Path
 
 import pytest
 
+from bondgraph.writer import toml_value
 from bondsynth.cli import main
 from conftest import MODEL_FILES, ROOT
 
@@ -60,24 +61,7 @@ def _string(s: str) -> str:
     return json.dumps(s, ensure_ascii=False).replace("\x7f", "\\u007f")
 
 
-def _value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return _string(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{_string(k)} = {_value(x)}" for k, x in v.items()) + "}"
-    raise TypeError(f"no TOML for {type(v).__name__}")
+_value = toml_value       # values: the project's own TOML formatter
 
 
 def _is_table_list(v) -> bool:
