@@ -5,6 +5,11 @@ wires in (``cmd_*.py``, one per larger command) print.
 Exit status: 0 on success, 1 for an error in the model or the work (one line
 per problem on stderr, each naming the file and the element), 2 for a usage
 error. ``--traceback`` shows the Python stack of an error.
+
+``MODEL`` is a model file or an embedded model's name. ``check`` also takes a
+directory: every ``*.toml`` in it (sorted, not recursive), one line each, exit
+1 and the number that failed if any does; every other command refuses a
+directory with one line (:mod:`bondsynth._args`).
 """
 
 from __future__ import annotations
@@ -19,7 +24,8 @@ from typing import Sequence
 
 import bondgraph
 from bondsynth import _args
-from bondgraph import BondGraph, BondGraphError, ValidationError, load_model
+from bondgraph import BondGraph, BondGraphError
+from bondsynth._args import load_model
 
 __all__ = ["main", "build_parser", "summary"]
 
@@ -40,8 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     def model_command(name: str, help_text: str) -> argparse.ArgumentParser:
         return _args.model_command(sub, name, help_text)
 
-    model_command("check", "parse and validate a model, assign causality; print a one-screen "
-                           "summary")
+    _args.model_command(sub, "check", "parse and validate a model, assign causality; print a "
+                                      "one-screen summary (a directory: every .toml file in it, "
+                                      "one line each)", directory=True)
     draw = model_command("draw", "draw the bond graph as an SVG file, with causal strokes")
     draw.add_argument("-o", "--output", required=True, metavar="FILE.svg",
                       help="where to write the drawing")
@@ -160,6 +167,8 @@ def causality_summary(causality) -> dict:
 def _cmd_check(args) -> int:
     from bondgraph.causality import assign_causality
 
+    if _args.is_directory(args.model):
+        return _check_directory(args)
     graph = load_model(args.model)
     s = summary(graph)
     s["causality"] = causality_summary(assign_causality(graph))
@@ -168,6 +177,49 @@ def _cmd_check(args) -> int:
     else:
         _print_summary(s)
     return 0
+
+
+def _check_directory(args) -> int:
+    """``check DIR``: every ``*.toml`` of DIR (sorted, not recursive), one line each."""
+    from bondgraph.causality import assign_causality
+
+    files = sorted(p for p in Path(args.model).glob("*.toml") if p.is_file())
+    if not files:
+        raise bondgraph.ModelError(
+            f"{args.model}: is a directory without model files (*.toml); give a directory "
+            f"holding .toml files, a model file or an embedded model name",
+            source=str(args.model), where="file")
+    width = max(len(str(p)) for p in files)
+    results = []
+    for path in files:
+        try:
+            graph = load_model(str(path))
+            s = summary(graph)
+            s["causality"] = causality_summary(assign_causality(graph))
+            results.append({"file": str(path), "ok": True, "summary": s})
+            line = (f"ok      {path!s:<{width}}  {s['model']}: {s['element_count']} elements, "
+                    f"{s['bonds']} bonds, causality "
+                    f"{', '.join(s['causality']['classification'])}")
+        except BondGraphError as exc:
+            if getattr(args, "traceback", False):
+                raise
+            lines = _args.error_lines(exc)
+            sys.stdout.flush()
+            print("\n".join(lines), file=sys.stderr, flush=True)
+            results.append({"file": str(path), "ok": False,
+                            "errors": [x.removeprefix("error: ") for x in lines]})
+            line = (f"FAILED  {path!s:<{width}}  {len(lines)} problem"
+                    f"{'s' if len(lines) != 1 else ''} (on stderr)")
+        if not args.json:
+            print(line, flush=True)
+    failed = sum(not r["ok"] for r in results)
+    if args.json:
+        print(json.dumps({"directory": str(args.model), "checked": len(results),
+                          "failed": failed, "files": results}, indent=2))
+    else:
+        print(f"checked {len(results)} model file{'s' if len(results) != 1 else ''} in "
+              f"{args.model}: " + (f"{failed} failed" if failed else "all valid"))
+    return 1 if failed else 0
 
 
 def _cmd_draw(args) -> int:
@@ -324,7 +376,11 @@ def _cmd_simulate(args) -> int:
     def factory(graph):
         quiet = args.quiet or args.json
         law = synthesize(graph, progress=None if quiet else progress)
-        return synthesized_controller(law, graph, Path(args.output) / ".controller")
+        setup = synthesized_controller(law, graph, Path(args.output) / ".controller")
+        if args.monitor:
+            setup = cmd_simulate.with_observer(setup, law, graph,
+                                               Path(args.output) / ".controller_monitor")
+        return setup
 
     return cmd_simulate.run(args, controller_factory=factory)
 
@@ -341,16 +397,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         handler = _COMMANDS.get(args.command) or args.handler
         return handler(args)
-    except ValidationError as exc:
-        if args.traceback:
-            raise
-        for line in exc.lines():
-            print(f"error: {line}", file=sys.stderr)
-        return 1
     except BondGraphError as exc:
         if args.traceback:
             raise
-        print(f"error: {_one_line(str(exc))}", file=sys.stderr)
+        for line in _args.error_lines(exc):
+            print(line, file=sys.stderr)
         return 1
     except BrokenPipeError:
         # the reader went away (``bondsynth ... | head``): stop quietly

@@ -56,7 +56,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``bondsynth codegen`` with parsed arguments; return the exit status."""
-    from bondgraph import load_model
+    from bondsynth._args import load_model
     from codegen import build_controller, validate_controller, write_controller
     from synthesis import synthesize
 

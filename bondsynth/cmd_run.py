@@ -22,9 +22,7 @@ import json
 import sys
 from pathlib import Path
 
-from bondgraph import load_model
-
-from bondsynth._args import model_command
+from bondsynth._args import load_model, model_command
 
 __all__ = ["add_parser", "run"]
 

@@ -38,8 +38,8 @@ import json
 import sys
 from pathlib import Path
 
-from bondgraph import BondGraphError, load_model
-from bondsynth._args import model_command
+from bondgraph import BondGraphError
+from bondsynth._args import error_lines, load_model, model_command
 
 __all__ = ["add_parser", "run"]
 
@@ -116,7 +116,7 @@ def run(args: argparse.Namespace, *, stdout=None, stderr=None) -> int:
     except BondGraphError as exc:
         if getattr(args, "traceback", False):
             raise
-        stderr.write(f"bondsynth sweep: {' '.join(str(exc).split())}\n")
+        stderr.write("".join(f"{line}\n" for line in error_lines(exc)))
         return 1
 
 

@@ -22,6 +22,10 @@ Time integrals of chosen outputs (a supply rate) are integrated by the same
 RK4 steps as extra states (quadratures). :func:`plant_measure` gives the
 outputs and the exogenous inputs at a time instant.
 
+The units of the states and inputs (:attr:`Plant.state_units`, shown in a
+trajectory's CSV and plots) are found by dimensional analysis
+(:mod:`codegen.units`); a unit that does not follow stays blank.
+
 Structural preconditions: the state equations are explicit (an implicit form
 — an unsolved algebraic loop, a large mass matrix — raises
 :class:`CodegenError` naming the model), every parameter the equations use
@@ -42,7 +46,8 @@ True
 References
 ----------
 Karnopp, Margolis & Rosenberg, *System Dynamics*, ch. 5 (state equations of
-causal bond graphs). Hairer, Nørsett & Wanner, *Solving Ordinary Differential
+causal bond graphs). BIPM, *The International System of Units (SI)*, 9th ed.,
+sec. 2.3 (base and coherent derived units; rad = 1). Hairer, Nørsett & Wanner, *Solving Ordinary Differential
 Equations I*, sec. II.1 (the classical fourth-order Runge–Kutta method).
 """
 
@@ -62,6 +67,7 @@ from bondgraph.parameters import evaluate
 
 from .errors import CodegenError
 from .translate import sx_of, to_casadi
+from .units import _units
 
 __all__ = ["Plant", "plant_from_graph", "plant_step", "rk4_substep", "plant_measure",
            "parameter_vector", "TIME"]
@@ -92,6 +98,13 @@ class Plant:
         ``<model>_outputs(x, u, w, p) -> (y)``.
     values : mapping of str to float
         The model's numeric parameter values (derived ones resolved).
+    state_units, command_units, exogenous_units : tuple of str
+        The unit of each state, command and exogenous input, derived by
+        dimensional analysis from the declared units of the parameters, inputs
+        and outputs (the state equations, the output equations and the stored
+        energy in J; see :func:`unit_dimension` for the unit texts read); ``""``
+        where it cannot be derived. A state equal to a declared output of the
+        same dimension shows that output's unit text (``rad``).
     """
 
     model: str
@@ -106,6 +119,9 @@ class Plant:
     rhs: Any
     output_function: Any
     values: Mapping[str, float]
+    state_units: tuple[str, ...] = ()
+    command_units: tuple[str, ...] = ()
+    exogenous_units: tuple[str, ...] = ()
 
     def symbol(self, name: str) -> sympy.Symbol:
         """The sympy symbol of a state, input, parameter or output called ``name``."""
@@ -136,6 +152,9 @@ class Plant:
                 "commands": list(self.commands), "exogenous": list(self.exogenous),
                 "parameters": list(self.parameters), "outputs": list(self.outputs),
                 "output_units": list(self.output_units),
+                "state_units": list(self.state_units),
+                "command_units": list(self.command_units),
+                "exogenous_units": list(self.exogenous_units),
                 "rhs": [str(e) for e in self.equations.rhs],
                 "output_map": [str(e) for e in self.equations.output_map],
                 "values": dict(self.values)}
@@ -206,12 +225,16 @@ def plant_from_graph(graph: BondGraph, *, commands: Sequence[str] | None = None,
     outputs = to_casadi([eq.output_map], groups, name=f"{prefix}_outputs",
                         input_names=names, output_names=["y"])
     units = {o.name: o.unit for o in graph.outputs}
+    derived = _units(graph, eq)
     return Plant(model=graph.name, source=graph.source,
                  states=tuple(s.name for s in eq.states), commands=tuple(commands),
                  exogenous=tuple(exogenous), parameters=tuple(s.name for s in eq.parameters),
                  outputs=tuple(s.name for s in eq.outputs),
                  output_units=tuple(units.get(s.name, "") for s in eq.outputs),
-                 equations=eq, rhs=rhs, output_function=outputs, values=dict(values))
+                 equations=eq, rhs=rhs, output_function=outputs, values=dict(values),
+                 state_units=tuple(derived.get(s.name, "") for s in eq.states),
+                 command_units=tuple(derived.get(c, "") for c in commands),
+                 exogenous_units=tuple(derived.get(c, "") for c in exogenous))
 
 
 def _c_name(name: str) -> str:

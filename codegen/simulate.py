@@ -139,7 +139,9 @@ class Trajectory:
         ``∫_0^{t_k}`` of the outputs named in ``names["integrals"]`` (RK4).
     names, units : mapping of str to tuple of str
         Per array (``"x"``, ``"y"``, ``"u"``, ``"w"``, ``"xc"``, ``"fault"``,
-        ``"outputs"``, ``"integrals"``): the column names and units.
+        ``"outputs"``, ``"integrals"``): the column names and units (the states'
+        and inputs' derived by :func:`codegen.plant.plant_from_graph`, ``""`` where
+        they cannot be derived; controller states have none).
     period : float
         Control period T (s).
     substeps : int
@@ -852,8 +854,10 @@ def _trajectory(s: _Setup, b: _Buffers, engine: str, wall: tuple[float, float],
     names = {"x": plant.states, "y": s.measured, "u": plant.commands, "w": plant.exogenous,
              "xc": s.state_names, "fault": s.fault_names, "outputs": plant.outputs,
              "integrals": tuple(f"int_{i}" for i in s.integrals)}
-    units = {"x": ("",) * nx, "y": tuple(units_of[m] for m in s.measured),
-             "u": ("",) * len(plant.commands), "w": ("",) * len(plant.exogenous),
+    units = {"x": _units_or_blank(plant.state_units, nx),
+             "y": tuple(units_of[m] for m in s.measured),
+             "u": _units_or_blank(plant.command_units, len(plant.commands)),
+             "w": _units_or_blank(plant.exogenous_units, len(plant.exogenous)),
              "xc": ("",) * len(s.state_names), "fault": ("1",) * len(s.fault_names),
              "outputs": plant.output_units,
              "integrals": tuple(_times_s(units_of[i]) for i in s.integrals)}
@@ -863,6 +867,11 @@ def _trajectory(s: _Setup, b: _Buffers, engine: str, wall: tuple[float, float],
                       names=MappingProxyType({k: tuple(v) for k, v in names.items()}),
                       units=MappingProxyType(units), period=s.period, substeps=s.substeps,
                       wall_time=wall[0], cpu_time=wall[1], build_time=build_time)
+
+
+def _units_or_blank(units: tuple[str, ...], n: int) -> tuple[str, ...]:
+    """The plant's derived units (:class:`~codegen.plant.Plant`), blank where unknown."""
+    return tuple(units) if len(units) == n else ("",) * n
 
 
 def _times_s(unit: str) -> str:

@@ -487,27 +487,28 @@ CASES: tuple[Case, ...] = (
     # -- [scenarios] (simulate: synthesizes and builds the controller first) -----------
     _c("scenario-duration", "[scenarios]", "a negative duration",
        [('duration = 4.0', 'duration = -4.0')], "simulate --quiet MODEL -o out",
-       ("bondsynth simulate: model.toml: scenario 'turn', key 'duration': expected a "
+       ("error: model.toml: scenario 'turn', key 'duration': expected a "
         "positive number, found -4.0"),
        base=SERVO),
     _c("scenario-injection", "[scenarios]", "code injected into an input's law",
        [('load = "2.0e4*x"', 'load = "2.0e4*x + __import__(\'os\').getpid()"')],
        "simulate --quiet MODEL -o out",
-       ("bondsynth simulate: model.toml: scenario 'turn', key 'inputs.load': call of "
+       ("error: model.toml: scenario 'turn', key 'inputs.load': call of "
         "'__import__('os').getpid' is not allowed: only sqrt, exp, log, sin, cos, "
         "tan, tanh, abs, sign, min, max, where, piecewise may be called"), base=SERVO),
     _c("scenario-mismatch", "[scenarios]", "a mismatch of a parameter that does not exist",
        [('settle = 0.5', 'settle = 0.5\nmismatch = { K_w = 0.3 }')],
        "simulate --quiet MODEL -o out",
-       ("bondsynth simulate: model.toml: scenario 'turn', key 'mismatch.K_w': 'K_w' "
+       ("error: model.toml: scenario 'turn', key 'mismatch.K_w': 'K_w' "
         "is not a parameter; expected one of K_v, P_s, m_s, A_c, J_w, k, rho, P_max, "
         "b_s, g_s, a_p, c_E, J_f, w_0"), base=SERVO),
     # -- command line ---------------------------------------------------------------------
     _c("no-such-file", "Command line", "a model file that does not exist", [],
        "check missing.toml",
        "error: missing.toml: no such file"),
-    _c("directory", "Command line", "a directory given as the model", [], "check ./",
-       "error: ./: is a directory, expected a .toml model file"),
+    _c("directory", "Command line", "a directory given as the model of a command other "
+       "than check, which checks every model file in it", [], "equations ./",
+       "error: ./: is a directory; expected a model file (.toml) or an embedded model name"),
     _c("bad-samples", "Command line", "a sample count below one", [],
        "verify MODEL --samples 0",
        "bondsynth verify: error: --samples must be at least 1"),
