@@ -38,7 +38,7 @@ median). Printed per model, one JSON line::
 machine (load above the core count) every time is inflated.
 
 Run ``python benchmarks/controller_step.py`` or ``--quick`` (fewer calls and
-repetitions, first seed only). Targets (issue 6): the 1-DOF controller within
+repetitions, first seed only); ``--model NAME`` picks models. Targets (issue 6): the 1-DOF controller within
 3x of its lower bound; the 2-DOF backhoe controller under 1 us.
 """
 
@@ -310,11 +310,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
                         help="first seed only, fewer calls and repetitions")
+    parser.add_argument("--model", action="append", metavar="NAME", choices=MODELS,
+                        help="benchmark only this model (repeatable; default: all, or the "
+                             "first seed with --quick)")
     parser.add_argument("--measure-clock", action="store_true",
                         help="measure the clock with a dependent-add loop instead of "
                              "reading /proc/cpuinfo")
     args = parser.parse_args(argv)
-    models = QUICK_MODELS if args.quick else MODELS
+    models = tuple(args.model) if args.model else (QUICK_MODELS if args.quick else MODELS)
     calls, reps, py_calls = (200000, 3, 2000) if args.quick else (2000000, 9, 20000)
     rows = []
     with tempfile.TemporaryDirectory(prefix="bondsynth-bench-") as tmp:

@@ -739,6 +739,34 @@ def sim_locked2(seeds):
     return _locked_forces(seeds, _order2(seeds))
 
 
+def _locked_force_range(seeds, model) -> list[float]:
+    """Range (max − min) per axis of the locked-system force (ρ/α_i)T_h,i − F_env,i in dig."""
+    run, _ = seeds.run(model, "dig")
+    values = seeds.values(BACKHOE)
+    out = []
+    for i in (1, 2):
+        u = (values["rho"] / values[f"alpha_{i}"] * run.column(f"T_h{i}", "y")
+             - run.column(f"F_env{i}", "y"))
+        out.append(float(u.max() - u.min()))
+    return out
+
+
+def sim_locked_force_ratio(seeds):
+    four = _locked_force_range(seeds, BACKHOE)
+    two = _locked_force_range(seeds, _order2(seeds))
+    ratio = [b / a for a, b in zip(four, two)]
+    return (f"dig run, range of the locked-system force (ρ/α)T_h − F_env: order 4 "
+            f"{four[0]:.4g} N / {four[1]:.4g} N, order 2 {two[0]:.4g} N / {two[1]:.4g} N "
+            f"(axis 1 / axis 2): order 2 needs {ratio[0]:.3g}× / {ratio[1]:.3g}× the order-4 "
+            f"range", max(ratio) < 1.0,
+            "here the 2nd-order design needs MORE locked force, not less: the operator is a "
+            "hand impedance tracking the same reference with both designs, and the desired "
+            "2nd-order system is the bare locked inertia M_L, which the hand must accelerate "
+            "(and stop at the obstacle) itself, while the 4th-order one adds the valve's "
+            "compliance C_F and damping Ω̄ between hand and tool; the paper's experiment "
+            "(a human, 'at similar speeds', a real valve) is not reproduced by this scenario")
+
+
 def sim_not_recoverable(what):
     def simulated(seeds):
         return "—", None, f"not recoverable: {what}"
@@ -936,6 +964,10 @@ CLAIMS: tuple[Claim, ...] = (
     Claim("001-locked-order2", P001, "Eq 33",
           "the 2nd-order design: the locked system tends to M_Lv̇_L + C_Lv_L = u_ext",
           "finite run, no fault flags", sym_locked2, sim_locked2),
+    Claim("001-locked-force", P001, "Sec. 5, locked-system force figures",
+          "the range of the locked-system force (ρT_q − F_e) on the 2nd-order locked system "
+          "is only a fraction of that on the 4th-order one at similar speeds",
+          "order 2 / order 4 < 1", sym_none, sim_locked_force_ratio),
     Claim("001-experiment", P001, "experiments",
           "the experiments' gains, α, ρ, coordination errors and pump data", "—",
           lambda seeds: ("not shown", None),

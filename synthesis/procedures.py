@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any, Callable, Mapping
 
+from .locked_plant import locked_plant_step
 from .locked_steps import pair_decomposition_step, shape_coordination_step
 from .implementation import flywheel_step
 from .shape_steps import backstepping_step, decomposition_step, energy_tank_step
@@ -80,6 +81,14 @@ _ALL = (
         "inertia": ("expr", True), "threshold": ("expr", True),
         "initial_speed": ("expr", False)},
         energy_tank_step, "energy tank with regular and emergency modes (Eq 43-48)"),
+    Procedure("locked_plant", {
+        "order": ("number", True), "commands": ("names", True),
+        "load_forces": ("names", True), "rates": ("gains", False),
+        "flow_gain": ("gains", False), "leakage": ("gains", False),
+        "pressure_gain": ("gains", False), "valve_rate": ("gains", False),
+        "spool_rate": ("gains", False), "compliance": ("gains", False)},
+        locked_plant_step, "locked-system design on the plant: spool commands for the "
+        "4th-order (Eq 20-29) or 2nd-order (Eq 33) locked system"),
 )
 
 #: name → Procedure

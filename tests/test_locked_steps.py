@@ -2,6 +2,7 @@
 
 import functools
 import re
+from pathlib import Path
 
 import pytest
 import sympy
@@ -162,7 +163,18 @@ def test_unknown_input_is_refused():
                            damping=B_E, equations=eqs)
 
 
-def test_synthesize_backhoe_names_the_unset_spool_commands():
-    """`synthesize` runs Eq 13-19 on the file and then names the spool forces no step sets."""
+def test_synthesize_backhoe_without_its_locked_step_names_the_unset_spool_commands():
+    """Without [control.locked], `synthesize` runs Eq 13-19 and names the spool forces no step sets."""
+    text = Path(load_model("backhoe_2dof").source).read_text()
+    steps = 'steps = ["decompose", "coordinate", "locked"]'
+    assert text.count(steps) == 1
+    text = text.replace(steps, 'steps = ["decompose", "coordinate"]')
+    start = text.index("[control.locked]")
+    end = text.index("# ====", start)
+    # the design constants only that table uses go with it (unused parameters are refused)
+    names = set(re.findall(r'"([A-Za-z_][A-Za-z0-9_]*)"', text[start:end]))
+    text = text[:start] + text[end:]
+    text = "\n".join(line for line in text.splitlines()
+                      if not any(line.startswith(f"{n} = {{") for n in names))
     with pytest.raises(SynthesisError, match="u_1, u_2 are set by no step"):
-        synthesize(load_model("backhoe_2dof"))
+        synthesize(loads_model(text, source="backhoe_without_locked.toml"))

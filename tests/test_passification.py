@@ -383,9 +383,17 @@ def test_gain_that_is_not_positive_is_refused():
 
 
 def test_law_not_linear_at_no_load_is_refused():
-    """The backhoe's per-chamber edge law is not K_q x_v at zero chamber pressure."""
+    """A per-chamber edge law (supply edge for x_v >= 0, tank edge otherwise) is not K_q x_v at P = 0."""
+    g = servo_model("where(pos >= 0, K_v*pos*sqrt(abs(G_l*1e11 - P_load)), "
+                    "K_v*pos*sqrt(abs(P_load)))")
+    with pytest.raises(SynthesisError, match="MSf:servo.*not linear"):
+        passify_valve(g, valve="servo", B=1, A=1, gamma_v=1)
+
+
+def test_valve_without_an_integrated_spool_position_is_refused():
+    """The backhoe's first-order spools have no mass: its valves are refused, naming the missing signal."""
     g = load_model("backhoe_2dof")
-    with pytest.raises(SynthesisError, match="MSf:valve_cap1.*not linear"):
+    with pytest.raises(SynthesisError, match="MSf:valve_cap1: no spool-position signal"):
         passify_valve(g, valve="valve_cap1", B=1, A=1, gamma_v=1)
 
 

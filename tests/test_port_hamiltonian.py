@@ -337,20 +337,27 @@ def test_hydraulic_seed_refused_naming_the_valve():
 def test_backhoe_refused_for_its_state_modulated_valves():
     """The backhoe's valves follow the spool positions and chamber pressures: refused."""
     with pytest.raises(NoPortHamiltonianStructure,
-                       match=r"'valve_cap1' \(MSf\) is modulated by the states x_v1, q_oil_cap1"):
+                       match=r"'valve_cap1' \(MSf\) is modulated by the states q_spool_spring1, "
+                             r"q_oil_cap1, q_oil_rod1"):
         derive_port_hamiltonian(load_model("backhoe_2dof"))
 
 
 def test_backhoe_structure_with_valve_flows_as_inputs():
     """With the valve flows as free ports, the backhoe's J couples arm and chambers by the
-    piston areas (Eq 12's A_1, −A_2 entries), R = 0, and the valves are feedback inputs."""
+    piston areas (Eq 12's A_1, −A_2 entries), R is the spool drags' 1/b_sp (the Ω̄ of Eq 1),
+    and the valves are feedback inputs."""
     ph = ph_of("backhoe_2dof", True)
     p = params(load_model("backhoe_2dof"))
     names = [s.name for s in ph.states]
     v1, cap1, rod1 = (names.index(n) for n in ("p_arm_v1", "q_oil_cap1", "q_oil_rod1"))
     assert ph.J[v1, cap1] == p["A_c1"] and ph.J[v1, rod1] == -p["A_r1"]
     assert ph.J[cap1, v1] == -p["A_c1"] and ph.J[rod1, v1] == p["A_r1"]
-    assert ph.R.is_zero_matrix
+    R = sympy.Matrix(ph.R)
+    for i in (1, 2):
+        k = names.index(f"q_spool_spring{i}")
+        assert R[k, k] == 1 / p[f"b_sp{i}"]
+        R[k, k] = 0
+    assert R.is_zero_matrix
     assert [u.name for u in ph.feedback_inputs] == ["valve_cap1", "valve_rod1", "valve_cap2",
                                                     "valve_rod2"]
 

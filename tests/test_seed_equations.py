@@ -287,29 +287,43 @@ def test_backhoe_chambers_are_eq2(i):
 
 
 @pytest.mark.parametrize("i", AXES)
-def test_backhoe_valve_edges_are_orifice_laws(i):
-    """Each MSf carries the turbulent law of its open edge: x_v ≥ 0 supply→cap, rod→tank; x_v < 0 the reverse."""
+def test_backhoe_valve_is_the_flow_ratio_law_of_its_orifices(i):
+    """Each valve's chamber flows (Eq 3, K_Q of Eq 5) equal the steady solution of its two metering orifices."""
     g, eqs = plant("backhoe_2dof")
     num = numeric(g)
     bv = eqs.bond_variables
     K_v = num[P(g, "C_d")] * num[P(g, f"w_{i}")] * math.sqrt(2 / num[P(g, "rho_h")])
-    P_s, P_T = num[P(g, "P_s")], num[P(g, "P_T")]
+    P_s = num[P(g, "P_s")]
+    A_c, A_r = num[P(g, f"A_c{i}")], num[P(g, f"A_r{i}")]
     beta, V_c, V_r = num[P(g, "beta")], num[P(g, f"V_c{i}")], num[P(g, f"V_r{i}")]
     cap = bv[f"f_valve_cap{i}_cap{i}"].xreplace(num)
     rod = bv[f"f_valve_rod{i}_rod{i}"].xreplace(num)
     rng = random.Random(11 + i)
-    orifice = lambda dp: math.copysign(math.sqrt(abs(dp)), dp)      # noqa: E731
     for _ in range(20):
         x_v = rng.choice((1, -1)) * rng.uniform(1e-6, 1e-3)
-        Pc, Pr = rng.uniform(-1e5, 1.2 * P_s), rng.uniform(-1e5, 1.2 * P_s)
-        pt = {real(f"x_v{i}"): x_v, real(f"q_oil_cap{i}"): Pc * V_c / beta,
+        F_L = rng.uniform(-0.9, 0.9) * A_r * P_s
+        # the two orifices of the open edges, in steady incompressible flow: the cap flow
+        # Q_c and the rod flow Q_r = (A_r/A_c) Q_c with A_c P_1 - A_r P_2 = F_L; solve for P_1
+        def gap(P_1):
+            P_2 = (A_c * P_1 - F_L) / A_r
+            if x_v >= 0:       # supply -> cap, rod -> tank
+                return A_r * math.sqrt(max(P_s - P_1, 0.0)) - A_c * math.sqrt(max(P_2, 0.0))
+            return A_r * math.sqrt(max(P_1, 0.0)) - A_c * math.sqrt(max(P_s - P_2, 0.0))
+        # brackets: x_v >= 0 needs P_2 >= 0 (rod edge to tank), P_1 <= P_s; x_v < 0 needs
+        # P_1 >= 0 (cap edge to tank), P_2 <= P_s
+        lo, hi = (F_L / A_c, P_s) if x_v >= 0 else (0.0, (A_r * P_s + F_L) / A_c)
+        for _ in range(200):                     # bisection: gap is monotone in P_1
+            mid = (lo + hi) / 2
+            lo, hi = (mid, hi) if (gap(mid) > 0) == (x_v >= 0) else (lo, mid)
+        P_1 = (lo + hi) / 2
+        Q_c = K_v * x_v * math.sqrt(P_s - P_1 if x_v >= 0 else P_1)
+        # any chamber state with this load force: the law reads F_L only
+        Pc = rng.uniform(0.0, P_s)
+        Pr = (A_c * Pc - F_L) / A_r
+        pt = {real(f"q_spool_spring{i}"): x_v, real(f"q_oil_cap{i}"): Pc * V_c / beta,
               real(f"q_oil_rod{i}"): Pr * V_r / beta}
-        if x_v >= 0:
-            want_c, want_r = K_v * x_v * orifice(P_s - Pc), -K_v * x_v * orifice(Pr - P_T)
-        else:
-            want_c, want_r = K_v * x_v * orifice(Pc - P_T), -K_v * x_v * orifice(P_s - Pr)
-        assert rel_err(evaluate(cap, pt), want_c) < 1e-10
-        assert rel_err(evaluate(rod, pt), want_r) < 1e-10
+        assert rel_err(evaluate(cap, pt), Q_c) < 1e-9
+        assert rel_err(evaluate(rod, pt), -A_r / A_c * Q_c) < 1e-9
 
 
 def test_backhoe_eq12_J_couples_arm_and_chambers_by_areas():
@@ -338,13 +352,21 @@ def test_backhoe_eq12_J_couples_arm_and_chambers_by_areas():
 
 
 def test_backhoe_eq12_R_is_positive_semidefinite():
-    """R is symmetric and ⪰ 0; with the orifice laws carried by the valve sources (no K_T shunt, no Ω̄), R = 0."""
+    """R is symmetric and ⪰ 0: the valve laws are sources (no K_T shunt), so only the spool drags dissipate."""
+    g, _ = plant("backhoe_2dof")
     ph = backhoe_ph()
     R = ph.R
     assert (R - R.T).applyfunc(sympy.simplify) == sympy.zeros(*R.shape)
-    # the file's documented form: the whole valve law is an MSf (port), the passified
-    # valve (Ω̄) is controller, so the paper's R = blockdiag(0, 0, aK_Taᵀ, Ω̄) has no
-    # counterpart in the plant and R vanishes identically.
+    # the file's documented form: the flow-ratio valve law (Eq 3) is an MSf pair (a port),
+    # so the paper's aK_Taᵀ block has no counterpart; the spool's first-order dynamics
+    # b_sp ẋ_v = u − k_sp x_v put 1/b_sp on the spool spring's diagonal (conductance
+    # causality), the Ω̄ of Eq 1
+    idx = {s.name: k for k, s in enumerate(ph.states)}
+    R = sympy.Matrix(R)
+    for i in AXES:
+        k = idx[f"q_spool_spring{i}"]
+        assert vanishes(R[k, k] - 1 / P(g, f"b_sp{i}"))
+        R[k, k] = 0
     assert R == sympy.zeros(*R.shape)
 
 
@@ -371,7 +393,7 @@ def test_backhoe_eq12_valve_flows_are_free_ports():
 
 @pytest.mark.slow
 def test_backhoe_energy_balance_with_valve_port_powers():
-    """Eq 12 energy balance: dH/dt = q̇ᵀ(F_q+T_q) + ẋ_vᵀu − ẋᵀF_e + Σ P·Q_valve, no dissipation in the plant."""
+    """Eq 12 energy balance: dH/dt = q̇ᵀ(F_q+T_q) + ẋ_vᵀu − b_sp ẋ_v² − ẋᵀF_e + Σ P·Q_valve."""
     g, eqs = plant("backhoe_2dof")
     bv = eqs.bond_variables
     Q = {}
@@ -393,7 +415,9 @@ def test_backhoe_energy_balance_with_valve_port_powers():
         P_c = P(g, "beta") * real(f"q_oil_cap{i}") / P(g, f"V_c{i}")
         P_r = P(g, "beta") * real(f"q_oil_rod{i}") / P(g, f"V_r{i}")
         supply += (real(f"F_q{i}") + real(f"T_q{i}")) * qdot[i - 1]
-        supply += real(f"u_{i}") * real(f"p_spool{i}") / P(g, f"epsilon_{i}")
+        x_v, b_sp, k_sp = real(f"q_spool_spring{i}"), P(g, f"b_sp{i}"), P(g, f"k_sp{i}")
+        v_sp = (real(f"u_{i}") - k_sp * x_v) / b_sp       # the spool's velocity
+        supply += real(f"u_{i}") * v_sp - b_sp * v_sp ** 2  # command power minus drag
         supply += -real(f"F_e{i}") * xdot[i - 1]
         supply += P_c * Q[("cap", i)] + P_r * Q[("rod", i)]
     assert vanishes(dH - supply)
