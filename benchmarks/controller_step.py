@@ -29,8 +29,8 @@ median). Printed per model, one JSON line::
 * the bound counts one operation per cycle; a superscalar core retires several
   per cycle, so a ratio below 1 is possible: it is the issue's yardstick, not
   a hard limit;
-* in the same run, the time per call of ``sympy.lambdify(..., cse=True)`` of the
-  unguarded law (``modules="math"``, called with numpy float64 scalars; the
+* in the same run, the time per call of ``sympy.lambdify`` of the unguarded law
+  (the law's definitions as its common subexpressions, in order) (``modules="math"``, called with numpy float64 scalars; the
   numpy printer's ``select`` for Piecewise refuses scalars) and of the CasADi
   Function called from Python, as ratios to the C time.
 
@@ -170,12 +170,16 @@ def measured_mhz(directory: Path) -> float:
 
 
 def unguarded(law):
-    """``(symbols, outputs)``: the discretised law without guards, as sympy expressions.
+    """``(symbols, assignments, outputs)``: the discretised law without guards, unexpanded.
 
     ``symbols`` are the step's inputs (measured, controller state, parameters);
-    ``outputs`` the commands then the next controller state, as in the step
-    (estimates by the backward difference times the ``initialised`` flag, the
-    flywheel by the energy-consistent update, integrators by forward Euler).
+    ``assignments`` the law's definitions and derivative estimates as ordered
+    ``(symbol, expr)`` pairs (each uses only inputs and earlier symbols: the
+    law's own common subexpressions — expanding them is exponential for a law
+    built by the chain rule, such as the backhoe's); ``outputs`` the commands then
+    the next controller state, as in the step (estimates by the backward
+    difference times the ``initialised`` flag, the flywheel by the
+    energy-consistent update, integrators by forward Euler), in those symbols.
     """
     T = sympy.Float(float(law.sample_period))
     ys = [m.symbol for m in law.measured]
@@ -183,28 +187,38 @@ def unguarded(law):
     prev = [sympy.Symbol(f"{e.symbol}_prev", real=True) for e in law.estimates]
     init = sympy.Symbol("initialised", real=True)
     ps = [s for s, _ in law.parameters]
-    rates = {e.symbol: init * (law.expanded(e.of) - q) / T for e, q in zip(law.estimates, prev)}
-
-    def full(expr):
-        return law.expanded(expr).xreplace(rates)
-
+    inputs = ys + xs + prev + [init] + ps
+    pending = {d.symbol: d.expr for d in law.definitions}
+    pending.update({e.symbol: init * (e.of - q) / T for e, q in zip(law.estimates, prev)})
+    known, assignments = set(inputs), []
+    while pending:                                # topological order over both kinds
+        ready = [s for s, e in pending.items() if e.free_symbols <= known]
+        if not ready:
+            raise RuntimeError(f"definitions depend on unknown symbols: "
+                               f"{sorted(map(str, pending))[:5]}")
+        for s in ready:
+            assignments.append((s, pending.pop(s)))
+            known.add(s)
     nxt = []
     for s in law.states:
-        x, rate = s.symbol, full(s.derivative)
+        x, rate = s.symbol, s.derivative
         if s.kind == "flywheel":
             sgn = sympy.Piecewise((-1, x < 0), (1, True))
             nxt.append(sgn * sympy.sqrt(sympy.Max(x**2 + 2 * T * x * rate, 0)))
         else:
             nxt.append(x + T * rate)
-    outputs = [full(c.expr) for c in law.commands] + nxt
-    outputs += [law.expanded(e.of) for e in law.estimates] + [sympy.Integer(1)]
-    return ys + xs + prev + [init] + ps, outputs
+    outputs = [c.expr for c in law.commands] + nxt
+    outputs += [e.of for e in law.estimates] + [sympy.Integer(1)]
+    return inputs, assignments, outputs
 
 
-def law_flops(symbols, outputs) -> int:
+def law_flops(symbols, assignments, outputs) -> int:
     """Operations of a CSE'd CasADi Function of the unguarded outputs."""
     sx = ca.SX.sym("v", len(symbols))
-    values = [sx_of(e, {s: sx[i] for i, s in enumerate(symbols)}) for e in outputs]
+    env = {s: sx[i] for i, s in enumerate(symbols)}
+    for s, e in assignments:
+        env[s] = sx_of(e, env)
+    values = [sx_of(e, env) for e in outputs]
     fn = ca.Function("law", [sx], [ca.vertcat(*values)], {"cse": True})
     skip = {ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST, ca.OP_PARAMETER}
     return sum(1 for k in range(fn.n_instructions()) if fn.instruction_id(k) not in skip)
@@ -239,14 +253,16 @@ def c_timing(law, name: str, directory: Path, calls: int, reps: int) -> dict:
 
 def python_timings(law, ranges, calls: int) -> dict:
     """ns per call of the lambdified unguarded law and of the CasADi step from Python."""
-    symbols, outputs = unguarded(law)
+    symbols, assignments, outputs = unguarded(law)
     ctl = controller_function(law)
     rng = np.random.default_rng(0)
     y = np.array([rng.uniform(lo, hi) for lo, hi in ranges])
     xc = np.asarray(ctl.initial_state, float).copy()
     xc[-1] = 1.0
     p = np.asarray(ctl.nominal_parameters, float)
-    f = sympy.lambdify(symbols, outputs, modules="math", cse=True)
+    # the law's own definitions are the common subexpressions (sympy's cse hook)
+    f = sympy.lambdify(symbols, outputs, modules="math",
+                       cse=lambda exprs: (assignments, list(exprs)))
     args = [np.float64(v) for v in list(y) + list(xc) + list(p)]
     f(*args)
     best = math.inf
@@ -266,7 +282,7 @@ def python_timings(law, ranges, calls: int) -> dict:
     return {"lambdify_ns_per_call": round(best * 1e9, 1),
             "casadi_python_ns_per_call": round(best_ca * 1e9, 1),
             "step_flops": ctl.flops, "guards": ctl.guards,
-            "law_flops": law_flops(symbols, outputs)}
+            "law_flops": law_flops(symbols, assignments, outputs)}
 
 
 def measure(model: str, directory: Path, mhz: float, calls: int, reps: int,

@@ -167,10 +167,11 @@ def _simulate_model(graph, out: Path, controller_factory, *, scenarios, engine, 
     return SimulationReport(model=graph.name, directory=out, metrics=metrics, files=files)
 
 
-def _default_plot(run, error: str | None) -> list[str]:
+def _default_plot(run, error) -> list[str]:
     """Measured signals in the unit of the error output (positions), else all measured."""
     measured = list(run.names["y"])
     if error is not None:
+        error = error if isinstance(error, str) else error[0]
         unit = run.units["outputs"][run.names["outputs"].index(error)]
         same = [m for m in measured if run.units["y"][measured.index(m)] == unit]
         if same:

@@ -57,8 +57,9 @@ class ControllerSetup:
         Names of the entries of ``xc``.
     storage : sympy.Expr or None
         The certified storage W, for the passivity audit.
-    error : str or None
-        The coordination-error output (default: the first coordination step's output).
+    error : str, tuple of str or None
+        The coordination-error output (default: the first coordination step's output),
+        or the outputs of a multi-axis coordination (one per axis).
     flywheel : str or None
         A controller state whose minimum is reported.
     plot : sequence of str or None
@@ -79,7 +80,7 @@ class ControllerSetup:
     commands: Sequence[str] | None = None
     state_names: Sequence[str] | None = None
     storage: Any = None
-    error: str | None = None
+    error: str | tuple[str, ...] | None = None
     flywheel: str | None = None
     plot: Sequence[str] | None = None
     plot_scales: Mapping[str, float] | None = None
@@ -109,11 +110,21 @@ def audit_storage(law, graph: BondGraph) -> sympy.Expr | None:
     return _controller_values(law, graph, storage)
 
 
-def _error_terms(graph: BondGraph, error: str | None, law):
+def _error_terms(graph: BondGraph, error, law):
     """The coordinated signals of ``error = c_1 y_1 − c_2 y_2``: names and scales |c_i|.
 
     (E = αq − x_p gives q scaled by α and x_p: the scaled master against the slave.)
+    Several error outputs: their signals in turn (None when one is not of that form).
     """
+    if isinstance(error, tuple):
+        plot, scales = [], {}
+        for e in error:
+            p, sc = _error_terms(graph, e, law)
+            if p is None:
+                return None, None
+            plot += [y for y in p if y not in plot]
+            scales.update(sc)
+        return tuple(plot), scales
     out = next((o for o in graph.outputs if o.name == error), None)
     if out is None:
         return None, None
@@ -181,9 +192,12 @@ def synthesized_controller(law, graph: BondGraph, directory, *,
     ctl = controller_function(law)
     states = [s.name for s in ctl.states]
     error = dict(law.results).get("coordination_output")
-    error = str(error) if error is not None else next(
-        (str(step.result.output) for step in law.steps
-         if hasattr(step.result, "output") and hasattr(step.result, "gain")), None)
+    if isinstance(error, sympy.Tuple):
+        error = tuple(str(e) for e in error)
+    else:
+        error = str(error) if error is not None else next(
+            (str(step.result.output) for step in law.steps
+             if hasattr(step.result, "output") and hasattr(step.result, "gain")), None)
     flywheel = next((str(s.symbol) for s in law.states if s.kind == "flywheel"), None)
     predictions = []
     for name, value in law.results:

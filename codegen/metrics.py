@@ -78,7 +78,7 @@ class Metrics:
     duration, real_time_factor, cpu_real_time_factor : float
         Simulated time; simulated seconds per wall second and per CPU second.
     error_output : str or None
-        The coordination-error output.
+        The coordination-error output (several: their names joined by ", ").
     settle : float
         Start of the steady part (s).
     error_initial, error_max, error_rms : float or None
@@ -113,6 +113,11 @@ class Metrics:
     agreements : tuple of dict
         :class:`Agreement` records of predicted laws on quasi-static samples
         (the haptic property), added by the caller.
+    error_axes : tuple of (str, dict)
+        With several error outputs (a multi-axis coordination): each output's
+        ``initial``, ``max``, ``rms``, ``settling_time`` and ``fall_time``; the
+        ``error_*`` fields then give the worst axis (the largest max, RMS and
+        times; the initial error of largest magnitude).
     """
 
     model: str
@@ -142,6 +147,7 @@ class Metrics:
     faults: int = 0
     agreements: tuple = ()
     fault_flags: tuple = ()
+    error_axes: tuple = ()
 
     def describe(self) -> str:
         """The metrics as a short table."""
@@ -150,10 +156,14 @@ class Metrics:
                  f"second {self.cpu_real_time_factor:.3g})"]
         for key, value in self.to_dict().items():
             if key in ("model", "scenario", "duration", "real_time_factor",
-                       "cpu_real_time_factor", "agreements", "fault_flags") or value is None:
+                       "cpu_real_time_factor", "agreements", "fault_flags",
+                       "error_axes") or value is None:
                 continue
             shown = f"{value:.6g}" if isinstance(value, float) else str(value)
             lines.append(f"  {key:18s} {shown}")
+        for name, axis in self.error_axes:
+            lines.append(f"  error {name:12s} " + ", ".join(
+                f"{k} {v:.4g}" for k, v in axis.items() if v is not None))
         if self.fault_flags:
             lines.append("  fault flags        " + ", ".join(f"{n} on {k} samples"
                                                          for n, k in self.fault_flags))
@@ -174,6 +184,7 @@ class Metrics:
             out[key] = value
         out["agreements"] = [dict(a) for a in self.agreements]
         out["fault_flags"] = dict(self.fault_flags)
+        out["error_axes"] = {name: dict(axis) for name, axis in self.error_axes}
         return out
 
 
@@ -267,6 +278,15 @@ def expression_values(trajectory, expr: sympy.Expr,
     return np.asarray(f.map(n)(values)).reshape(-1)
 
 
+def _error_metrics(t: np.ndarray, e: np.ndarray, settle: float) -> dict:
+    """e(0), max and RMS of |e| after ``settle``, settling and fall times of one error."""
+    steady = np.abs(e[t - t[0] >= settle])
+    return {"initial": float(e[0]),
+            "max": float(steady.max()) if steady.size else None,
+            "rms": float(np.sqrt(np.mean(steady ** 2))) if steady.size else None,
+            "settling_time": _settling_time(t, e), "fall_time": _fall_time(t, e)}
+
+
 def compute_metrics(trajectory, *, error: str | None = None, settle: float = 0.0,
                     supply: str | None = None, storage: sympy.Expr | None = None,
                     parameters: Mapping[str, float] | None = None,
@@ -276,8 +296,9 @@ def compute_metrics(trajectory, *, error: str | None = None, settle: float = 0.0
     Parameters
     ----------
     trajectory : Trajectory
-    error : str, keyword-only, optional
-        The declared output that is the coordination error.
+    error : str or sequence of str, keyword-only, optional
+        The declared output that is the coordination error, or the outputs of a
+        multi-axis coordination (see :attr:`Metrics.error_axes`).
     settle : float, keyword-only
         Start of the steady part for max/RMS of the error (s).
     supply : str, keyword-only, optional
@@ -305,12 +326,21 @@ def compute_metrics(trajectory, *, error: str | None = None, settle: float = 0.0
                               "cpu_real_time_factor": trajectory.cpu_real_time_factor,
                               "settle": float(settle)}
     if error is not None:
-        e = trajectory.column(error, "outputs")
-        steady = np.abs(e[t - t[0] >= settle])
-        fields.update(error_output=error, error_initial=float(e[0]),
-                      error_max=float(steady.max()) if steady.size else None,
-                      error_rms=float(np.sqrt(np.mean(steady ** 2))) if steady.size else None,
-                      settling_time=_settling_time(t, e), fall_time=_fall_time(t, e))
+        names = [error] if isinstance(error, str) else list(error)
+        axes = [(name, _error_metrics(t, trajectory.column(name, "outputs"), settle))
+                for name in names]
+        if len(axes) == 1:
+            fields.update(error_output=error, **{f"error_{k}" if k in ("initial", "max", "rms")
+                                                 else k: v for k, v in axes[0][1].items()})
+        else:
+            def worst(key):
+                values = [a[key] for _, a in axes]
+                return None if any(v is None for v in values) else max(values)
+            fields.update(error_output=", ".join(names),
+                          error_initial=max((a["initial"] for _, a in axes), key=abs),
+                          error_max=worst("max"), error_rms=worst("rms"),
+                          settling_time=worst("settling_time"), fall_time=worst("fall_time"),
+                          error_axes=tuple(axes))
     if supply is not None:
         s_int, how = supply_integral(trajectory, supply)
         w = storage_values(trajectory, storage if storage is not None else sympy.Integer(0),

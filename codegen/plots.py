@@ -232,19 +232,27 @@ def plot_signals(trajectory, names: Sequence[str], path: str | os.PathLike, *,
     return _save(fig, path)
 
 
-def plot_error(trajectory, error: str, path: str | os.PathLike, *,
+def plot_error(trajectory, error, path: str | os.PathLike, *,
                settle: float | None = None) -> Path:
-    """Plot the coordination error with the ±10% band of its initial value."""
-    e = trajectory.column(error, "outputs")
+    """Plot the coordination error with the ±10% band of its initial value.
+
+    ``error``: one output name, or several (a multi-axis coordination: one
+    curve and band each, in one panel; they share a unit).
+    """
+    names = [error] if isinstance(error, str) else list(error)
     fig, ax = _figure(f"coordination error — {trajectory.model}, {trajectory.scenario}")
-    ax.plot(trajectory.t, e, label=error)
-    band = 0.1 * abs(float(e[0]))
-    if band > 0:
-        ax.axhline(band, color="grey", linestyle="--", linewidth=0.8, label="±10% of e(0)")
-        ax.axhline(-band, color="grey", linestyle="--", linewidth=0.8)
+    for name in names:
+        e = trajectory.column(name, "outputs")
+        line, = ax.plot(trajectory.t, e, label=name)
+        band = 0.1 * abs(float(e[0]))
+        if band > 0:
+            label = "±10% of e(0)" if len(names) == 1 else f"±10% of {name}(0)"
+            ax.axhline(band, color=line.get_color(), linestyle="--", linewidth=0.8,
+                       alpha=0.6, label=label)
+            ax.axhline(-band, color=line.get_color(), linestyle="--", linewidth=0.8, alpha=0.6)
     if settle:
         ax.axvline(settle, color="black", linestyle=":", linewidth=0.8, label="settle")
-    ax.set_ylabel(_label(f"error {error}", _unit_of(trajectory, error)))
+    ax.set_ylabel(_label(f"error {', '.join(names)}", _unit_of(trajectory, names[0])))
     ax.legend(loc="best")
     return _save(fig, path)
 

@@ -600,6 +600,8 @@ def pair_decomposition_step(b, spec):
                            power_scaling=o.get("power_scaling", 1), equations=b.eqs)
     for name in ("Psi", "M_L", "M_E", "Psi_tilde"):
         b.results[f"{spec.name}.{name}"] = getattr(d, name)
+    outs = [sympy.Symbol(str(n), real=True) for n in o["outputs"]]
+    b.results["coordination_output"] = outs[0] if len(outs) == 1 else sympy.Tuple(*outs)
     b.facts.append(f"[{spec.name}] passive decomposition of '{d.master}' and '{d.slave}': "
                    f"{d.verified}")
     return d

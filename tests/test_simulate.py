@@ -198,6 +198,26 @@ def test_pd_controlled_mass_converges():
 
 
 @needs_gcc
+def test_metrics_of_several_error_outputs_give_each_axis_and_the_worst(tmp_path):
+    """Two error outputs (x, v): per-axis metrics equal the single-output ones; the summary is the worst."""
+    from codegen.plots import plot_error
+    traj = run(pd(), "release")
+    one = {n: compute_metrics(traj, error=n, settle=0.2) for n in ("x", "v")}
+    both = compute_metrics(traj, error=("x", "v"), settle=0.2)
+    axes = dict(both.error_axes)
+    for n, m in one.items():
+        assert axes[n] == {"initial": m.error_initial, "max": m.error_max, "rms": m.error_rms,
+                           "settling_time": m.settling_time, "fall_time": m.fall_time}
+    assert both.error_output == "x, v"
+    assert both.error_max == max(m.error_max for m in one.values())
+    assert both.error_rms == max(m.error_rms for m in one.values())
+    assert both.error_initial == one["x"].error_initial      # |x(0)| = 1 cm, v(0) = 0
+    assert both.to_dict()["error_axes"]["v"]["max"] == one["v"].error_max
+    assert "error v" in both.describe()
+    assert plot_error(traj, ("x", "v"), tmp_path / "e.png").stat().st_size > 0
+
+
+@needs_gcc
 def test_c_and_python_loops_agree():
     """The compiled loop and the Python loop give the same trajectory."""
     a = run(pd(), "short", engine="c")
