@@ -132,12 +132,18 @@ def _error_terms(graph: BondGraph, error, law):
 
     values = parameter_values(graph)
     names = {o.name for o in graph.outputs}
+    # a state that a declared output returns as it is (x1 = q_arm_x1) reads as that output
+    alias = {o.expr.value.name: o.name for o in graph.outputs
+             if isinstance(o.expr.value, sympy.Symbol) and o.expr.value.name not in names}
     plot, scales = [], {}
     for term in sympy.Add.make_args(out.expr.value):
-        signals = [s for s in term.free_symbols if s.name in names]
+        signals = [s for s in term.free_symbols if s.name in names or s.name in alias]
         if len(signals) != 1:
             return None, None
         (y,) = signals
+        if y.name not in names:
+            term = term.xreplace({y: sympy.Symbol(alias[y.name], real=True)})
+            y = sympy.Symbol(alias[y.name], real=True)
         coeff = sympy.Integer(0) + (term / y).xreplace(
             {p.symbol: sympy.Float(values[p.name]) for p in graph.parameters if p.name in values})
         if coeff.free_symbols or not coeff.is_number:
