@@ -892,9 +892,9 @@ def sim_friction_002(seeds):
 
 def sym_iso_adiabatic(seeds):
     iso, adb = seeds.law(ISO).certificate, seeds.law(ADB).certificate
-    return ("proved: the isothermal tank certificate re-checks; not shown: the adiabatic one "
-            "(its x̄ is a Newton iterate, no closed form), as the law says",
-            iso.recheck() is True and adb.recheck() is None)
+    return ("proved: both tank certificates re-check (the adiabatic x̄ is the implicit root "
+            "of F_a(x̄, m) = 0, evaluated by Newton steps in the controller)",
+            iso.recheck() is True and adb.recheck() is True)
 
 
 def sim_iso_adiabatic(seeds):

@@ -77,7 +77,8 @@ class ActuatorModel:
     def describe(self) -> str:
         """The actuator model as text."""
         xbar = (f"xbar = {self.equilibrium}" if self.equilibrium is not None else
-                f"xbar by {len(self.equilibrium_steps)} Newton steps from x (approximate)")
+                f"xbar: the implicit root of F_a(xbar, m) = 0, evaluated by "
+                f"{len(self.equilibrium_steps)} Newton steps from x")
         return "\n".join([
             f"actuator {self.force_output} (command {self.command}): "
             f"d/dt {self.force} = -K_t*v + K_t*gamma_3*{self.command}",
@@ -310,8 +311,9 @@ def actuator_model(b, spec, *, force_output: str, command: str, velocity,
             y_prev = y
         steps = tuple(out)
         xbar = steps[-1][0]
-        how = (f"{n} Newton steps from x on F_a(xbar, m) = 0 (approximate: no closed form; "
-               "gamma_1 then misses F_a(xbar)*dxbar/dm)")
+        how = (f"{n} Newton steps from x on F_a(xbar, m) = 0 (no closed form: xbar is the "
+               "implicit root, the steps are how the controller evaluates it; see "
+               "synthesis.implicit_equilibrium)")
     g1 = []
     for row in psi:
         dW = [m_ - m_.xreplace({pos: xbar}) for m_ in mu]

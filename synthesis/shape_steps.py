@@ -44,7 +44,9 @@ not proved: SEED_MATH shows it numerically); the choked/unchoked branches stay
 exact (Piecewise); F_ex1 is treated as constant by the estimator (Eq 41); Ḟ_h
 is a backward-difference estimate; x̄ is the closed-form root when sympy finds
 one (selected at the nominal initial state) and otherwise ``newton_steps``
-Newton iterations from x (an approximation: ∂W/∂m then misses F_a(x̄)∂x̄/∂m).
+Newton iterations from x (x̄ is then the implicit root, the iterations how the
+controller evaluates it; the certificate proves ∂H_a/∂x vanishes on
+F_a(x̄, m) = 0, :mod:`synthesis.implicit_equilibrium`).
 
 Examples
 --------

@@ -22,10 +22,14 @@ is the un-amplified one (a precision, not a contradiction).
 
 What is checked, exactly (:func:`synthesis.signs.is_zero` / ``simplify``):
 
-1. per actuator and valve branch (plant variables): −∂H_a/∂x = F_a, the
-   closed-form x̄ cancels F_a, and Σ_i (μ_i(x) − μ_i(x̄))Ψ_i = F_a γ_1 — so,
-   by the chain rule (the x̄(m) term carries the factor F_a(x̄, m) = 0),
-   dW_sp/dt = F_a(−ẋ + γ_1 u) along the plant (Eq 12);
+1. per actuator and valve branch (plant variables): −∂H_a/∂x = F_a, x̄
+   cancels F_a, and Σ_i (μ_i(x) − μ_i(x̄))Ψ_i = F_a γ_1 — so, by the chain
+   rule (the x̄(m) term carries the factor (∂H_a/∂x)(x̄, m) = −F_a(x̄, m) = 0),
+   dW_sp/dt = F_a(−ẋ + γ_1 u) along the plant (Eq 12). A closed-form x̄ is
+   substituted; an implicit one (no closed form: the controller evaluates it
+   by Newton steps) is the exact root of F_a(x̄, m) = 0, and the factor is
+   rewritten to 0 on the constraint solved in closed form for one gas content
+   (:func:`synthesis.implicit_equilibrium.implicit_equilibrium`);
 2. per tank mode (the law's symbols): the body power Σ v·(sources + F_a),
    the virtual body's ẋ_v M_v ẍ_v, Σ dW_sp/dt with the applied valve command
    u = û_1/γ_3 + ẋ_v/γ_1 (Eq 27, 48) and the flywheel's T_f ẋ_f sum to
@@ -36,10 +40,14 @@ What is checked, exactly (:func:`synthesis.signs.is_zero` / ``simplify``):
 Stated, not proved (listed in :attr:`TankCertificate.stated`): γ_1/γ_3 > 0
 (the tank's weights), W_sp ≥ 0 (W_sp(x̄) = 0, ∂W_sp/∂x = −F_a,
 ∂²W_sp/∂x² = K_t: it holds where K_t > 0 between x and x̄), the valve branch
-of the law equals the plant's (sgn(ũ + ẋ_v) = sgn u, i.e. γ_3 > 0). When x̄
-has no closed form (Newton steps), item 1 fails by F_a(x̄_N)·(∂x̄/∂m)Ψu and
-the certificate is *not shown* (:attr:`TankCertificate.holds` is None) with
-that defect named.
+of the law equals the plant's (sgn(ũ + ẋ_v) = sgn u, i.e. γ_3 > 0). For an
+implicit x̄ also the positivity the constraint's solve uses (chamber volume and
+pressure force at x̄, γ − 1 > 0), K_t(x̄) > 0, and that the controller's x̄ is
+the N-th Newton iterate: the balance is exact at the root, the numeric storage
+and γ_1 the controller evaluates are approximate by the Newton residual
+F_a(x̄_N, m). When the constraint cannot be solved and shown, item 1 fails by
+F_a(x̄_N)·(∂x̄/∂m)Ψu and the certificate is *not shown*
+(:attr:`TankCertificate.holds` is None) with that defect named.
 
 Examples
 --------
@@ -65,6 +73,7 @@ from typing import Any
 import sympy
 
 from .errors import SynthesisError
+from .implicit_equilibrium import implicit_equilibrium
 from .signs import is_zero
 from .supply import StorageFunction, SupplyRate
 
@@ -122,7 +131,10 @@ class TankCertificate:
     defects : tuple of str
         Why it is not shown (empty when it holds).
     actuator_identities : tuple of sympy.Expr
-        Σ(μ_i(x) − μ_i(x̄))Ψ_i − F_a γ_1 per actuator and branch (0 when checked).
+        Σ(μ_i(x) − μ_i(x̄))Ψ_i − F_a γ_1 per actuator and branch, and for an implicit x̄
+        (∂H_a/∂x)(x̄, m) on the solved constraint (0 when checked).
+    equilibria : tuple of ImplicitEquilibrium
+        One per actuator whose x̄ is implicit (Newton steps in the controller).
     """
 
     storage: StorageFunction
@@ -132,6 +144,7 @@ class TankCertificate:
     stated: tuple[str, ...]
     defects: tuple[str, ...]
     actuator_identities: tuple = ()
+    equilibria: tuple = ()
 
     @property
     def holds(self) -> bool | None:
@@ -143,7 +156,8 @@ class TankCertificate:
         if self.defects:
             return None
         ok = all(is_zero(m.balance) for m in self.modes) and all(
-            is_zero(e) for e in self.actuator_identities)
+            is_zero(e) for e in self.actuator_identities) and all(
+            ie.recheck() for ie in self.equilibria)
         return bool(ok)
 
     def describe(self) -> str:
@@ -166,7 +180,8 @@ class TankCertificate:
         return {"kind": "energy_tank_balance", "storage": str(self.storage.expr),
                 "supply": str(self.supply.expr), "modes": [m.to_dict() for m in self.modes],
                 "checks": list(self.checks), "stated": list(self.stated),
-                "defects": list(self.defects)}
+                "defects": list(self.defects),
+                "equilibria": [ie.to_dict() for ie in self.equilibria]}
 
     def _repr_latex_(self) -> str:
         """Jupyter's LaTeX rendering: :meth:`to_latex` as display math."""
@@ -201,20 +216,45 @@ def _plant_body_power(b, dec) -> sympy.Expr:
     return total
 
 
-def _actuator_checks(act, checks: list, defects: list) -> list:
+def _actuator_checks(act, checks: list, defects: list, stated: list, equilibria: list) -> list:
     """Item 1 of the module docstring for one actuator; returns the identities (per branch)."""
     pos, gas = act.position_state, act.gas_states
-    F = act.force_expr.xreplace({c: pos for c in act.position_copies if c != pos})
+    same = {c: pos for c in act.position_copies if c != pos}
+    F = act.force_expr.xreplace(same)
     if not is_zero(sympy.diff(act.storage, pos) + F):
         raise SynthesisError(f"internal error: -dH_a/dx != F_a for '{act.force_output}'")
-    if act.equilibrium is None:
-        defects.append(f"'{act.force_output}': x-bar by Newton steps (no closed form), so "
-                       "dW_sp/dt = F_a(-xdot + gamma_1 u) holds only up to "
-                       "F_a(x-bar_N)*(d x-bar/dm)*Psi*u")
-        return []
-    xbar = act.equilibrium
-    mu = [sympy.diff(act.storage, s) for s in gas]
     out = []
+    if act.equilibrium is None:
+        if not act.equilibrium_steps:
+            defects.append(f"'{act.force_output}': no x-bar (neither a closed form nor Newton "
+                           "steps)")
+            return []
+        xbar, n = act.equilibrium_steps[-1][0], len(act.equilibrium_steps)
+        ie = implicit_equilibrium(act.storage.xreplace(same), F, pos, gas, xbar)
+        equilibria.append(ie)
+        if not ie.holds:
+            defects.append(f"'{act.force_output}': x-bar by Newton steps (no closed form) and "
+                           f"dH_a/dx(x-bar, m) = 0 on F_a(x-bar, m) = 0 not shown ({ie.reason}), "
+                           "so dW_sp/dt = F_a(-xdot + gamma_1 u) holds only up to "
+                           "F_a(x-bar_N)*(d x-bar/dm)*Psi*u")
+            return []
+        out.append(ie.residual)
+        how = (f"x-bar = {xbar} implicit (the exact root of F_a(x-bar, m) = 0, evaluated by {n} "
+               f"Newton steps in the controller): the constraint solved for {ie.solved_for} "
+               "in closed form rewrites dH_a/dx at x-bar exactly to 0, so the x-bar(m) "
+               "chain-rule term vanishes")
+        stated.append(f"'{act.force_output}': the domain of the implicit x-bar: "
+                      + "; ".join(ie.domain) + f"; x-bar a regular root (K_t({xbar}) > 0, so "
+                      "d x-bar/dm = (dF_a/dm)/K_t is finite)")
+        stated.append(f"'{act.force_output}': the controller's {xbar} is the {n}-th Newton "
+                      "iterate, not the root: the numeric storage W_sp and gamma_1 it evaluates "
+                      "are approximate by the Newton residual r = F_a(x-bar_N, m) (W_sp off by "
+                      "about r^2/(2 K_t), gamma_1 by about (dmu/dx)(r/K_t) Psi / F_a); the "
+                      "balance is exact at the root")
+    else:
+        xbar = act.equilibrium
+        how = "F_a(x-bar, m) = 0 (closed form)"
+    mu = [sympy.diff(act.storage, s) for s in gas]
     for branch, (row, g1) in enumerate(zip(act.psi, act.gamma_1)):
         ident = sympy.Add(*[(m_ - m_.xreplace({pos: xbar})) * p for m_, p in zip(mu, row)]) \
             - F * g1
@@ -222,7 +262,7 @@ def _actuator_checks(act, checks: list, defects: list) -> list:
             raise SynthesisError(f"internal error: sum (mu(x) - mu(xbar)) Psi != F_a gamma_1 "
                                  f"for '{act.force_output}', branch {branch}")
         out.append(ident)
-    checks.append(f"'{act.force_output}': -dH_a/dx = F_a, F_a(x-bar, m) = 0 (closed form), "
+    checks.append(f"'{act.force_output}': -dH_a/dx = F_a, {how}, "
                   "sum_i (mu_i(x) - mu_i(x-bar)) Psi_i = F_a gamma_1 on both valve branches, so "
                   "dW_sp/dt = F_a(-xdot + gamma_1 u) along the plant (Eq 12)")
     return out
@@ -256,10 +296,10 @@ def tank_certificate(b, dec, bs, tk, *, flywheel_speed, torque, applied_u1, appl
     SynthesisError
         When an identity that must hold by construction fails (an internal error).
     """
-    checks, defects = [], []
+    checks, defects, extra, equilibria = [], [], [], []
     identities = []
     for act in bs.actuators:
-        identities += _actuator_checks(act, checks, defects)
+        identities += _actuator_checks(act, checks, defects, extra, equilibria)
     v_m, v_v, v_s = dec.velocities
     amp = dec.amplification
     M_v = dec.virtual_inertia
@@ -309,9 +349,11 @@ def tank_certificate(b, dec, bs, tk, *, flywheel_speed, torque, applied_u1, appl
     stated = ("gamma_1/gamma_3 > 0 for each actuator (the tank's weights; SEED_MATH Eq 13 [N])",
               "W_sp >= 0: W_sp(x-bar) = 0, dW_sp/dx = -F_a, d2W_sp/dx2 = K_t > 0 between x and "
               "x-bar (the chambers' tangent stiffness)",
-              "the law's valve branch sgn(u~ + xdot_v) is the plant's sgn(u) (gamma_3 > 0)")
+              "the law's valve branch sgn(u~ + xdot_v) is the plant's sgn(u) (gamma_3 > 0)",
+              *extra)
     return TankCertificate(StorageFunction(storage, "W"), SupplyRate.of(supply), tuple(modes),
-                           tuple(checks), stated, tuple(defects), tuple(identities))
+                           tuple(checks), stated, tuple(defects), tuple(identities),
+                           tuple(equilibria))
 
 
 def _storage(b, dec, bs, tk) -> sympy.Expr:

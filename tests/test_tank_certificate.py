@@ -110,10 +110,73 @@ def test_coordination_output_is_found_for_the_simulation():
     assert str(dict(law().results)["coordination_output"]) == "E"
 
 
+def test_isothermal_path_is_unchanged_closed_form_xbar():
+    """The isothermal law substitutes its closed-form x-bar: no implicit equilibria, 4 checks."""
+    c = law().certificate
+    assert c.equilibria == () and len(c.actuator_identities) == 4
+    assert all("(closed form)" in t for t in c.checks[:2])
+    assert not any("Newton" in s for s in c.stated)
+
+
 @pytest.mark.slow
-def test_adiabatic_certificate_is_not_shown_and_says_why():
-    """Newton x-bar (no closed form): the balance is approximate, the law says 'not shown'."""
+def test_adiabatic_certificate_holds_with_an_implicit_xbar():
+    """Newton x-bar (no closed form) is the exact root of F_a = 0: the certificate holds."""
     lw = law("pneumatic_teleop_1dof_adiabatic")
     c = lw.certificate
-    assert c.holds is None and c.recheck() is None and lw.certificate_holds is None
-    assert len(c.defects) == 2 and all("Newton" in d for d in c.defects)
+    assert c.defects == () and c.holds is True and lw.certificate_holds is True
+    assert c.recheck() is True
+    assert len(c.equilibria) == 2 and all(ie.holds for ie in c.equilibria)
+    assert all(is_zero(e) for e in c.actuator_identities)
+
+
+@pytest.mark.slow
+def test_adiabatic_text_says_xbar_is_implicit_and_reports_the_newton_residual():
+    """The checks name the implicit x-bar and its Newton steps; stated names the residual."""
+    c = law("pneumatic_teleop_1dof_adiabatic").certificate
+    text = c.describe()
+    assert "holds" in text and "NOT SHOWN" not in text
+    assert text.count("implicit (the exact root of F_a(x-bar, m) = 0, evaluated by 4 Newton "
+                      "steps in the controller)") == 2
+    assert sum("Newton residual" in s for s in c.stated) == 2
+    assert sum("gamma - 1 > 0" in s and "pressure force" in s for s in c.stated) == 2
+    assert [e["holds"] for e in c.to_dict()["equilibria"]] == [True, True]
+
+
+@pytest.mark.slow
+def test_adiabatic_corrupted_constraint_fails_the_recheck():
+    """A wrong kappa (gamma + 1 for gamma) in the substituted solve makes the recheck fail."""
+    c = law("pneumatic_teleop_1dof_adiabatic").certificate
+    ie = c.equilibria[0]
+    (_, shifted), = [(p, v) for p, v in ie.substitution if p.is_Symbol and p.name == "gamma"]
+    d = next(iter(shifted.free_symbols))
+    bad_ie = dataclasses.replace(ie, solution=ie.solution.xreplace({d: d + 1}))
+    assert bad_ie.recheck() is False
+    bad = dataclasses.replace(c, equilibria=(bad_ie,) + c.equilibria[1:])
+    assert bad.recheck() is False
+
+
+@pytest.mark.slow
+def test_adiabatic_chain_factor_is_the_storage_gradient_at_xbar():
+    """The factor shown to vanish is dH_a/dx at x-bar, i.e. -F_a(x-bar, m), from the storage."""
+    c = law("pneumatic_teleop_1dof_adiabatic").certificate
+    for ie in c.equilibria:
+        assert is_zero(ie.chain_factor + ie.constraint)
+        assert ie.xbar.name.startswith("xbar_") and ie.constraint.has(ie.xbar)
+
+
+def test_an_unprovable_implicit_xbar_keeps_not_shown_with_the_reason():
+    """Gas contents coupled in one force term: no per-chamber solve, so a defect names why."""
+    from synthesis.actuator_model import ActuatorModel
+    from synthesis.tank_certificate import _actuator_checks
+
+    x, xb = sympy.symbols("x xbar_1", real=True)
+    m1, m2, c, L = sympy.symbols("m1 m2 c L", positive=True)
+    H = c * m1 * m2 / (L + x)
+    act = ActuatorModel("F_a", "u", sympy.Symbol("F_a"), -sympy.diff(H, x), x, (x,), (m1, m2),
+                        sympy.Symbol("v"), H, sympy.diff(H, x, 2), ((1, -1), (1, -1)),
+                        (sympy.Integer(1), sympy.Integer(1)), (sympy.Integer(1),) * 2, None,
+                        ((xb, x),), {}, "")
+    checks, defects, stated, eqs = [], [], [], []
+    assert _actuator_checks(act, checks, defects, stated, eqs) == []
+    assert len(defects) == 1 and "not shown" in defects[0] and "other gas contents" in defects[0]
+    assert checks == [] and len(eqs) == 1 and eqs[0].holds is False
