@@ -96,14 +96,25 @@ class RunReport:
                          f"{self.step_ns['p99']} ns (compiled C, this machine)")
         for name, m in self.metrics.items():
             parts = []
-            if m.get("error_output"):
+            axes = dict(m.get("error_axes") or {})
+            if axes:                     # a multi-axis coordination: every axis
+                for axis, a in axes.items():
+                    fall = a.get("fall_time")
+                    parts.append(f"{axis}(0) = {a['initial']:.3g}, below 10% after "
+                                 + (f"{fall:.3g} s" if fall is not None else "never")
+                                 + (f", RMS {a['rms']:.3g}" if a.get("rms") is not None else ""))
+            elif m.get("error_output"):
                 fall = m.get("fall_time")
                 parts.append(f"{m['error_output']}(0) = {m['error_initial']:.3g}, below 10% after "
                              + (f"{fall:.3g} s" if fall is not None else "never"))
                 if m.get("error_rms") is not None:
                     parts.append(f"RMS {m['error_rms']:.3g}")
             if m.get("audit_min") is not None:
-                parts.append(f"audit min {m['audit_min']:.4g} J (>= 0), D min "
+                audit = m["audit_min"]
+                verdict = ("(>= 0)" if audit >= 0 else
+                           "(< 0; no certified storage: the audit is min ∫s dt, W = 0)"
+                           if m.get("storage") is None else "(< 0)")
+                parts.append(f"audit min {audit:.4g} J {verdict}, D min "
                              f"{m['dissipated_min']:.3g} J")
             if m.get("state_min") is not None:
                 parts.append(f"{m['state_output']} min {m['state_min']:.5g}")

@@ -113,3 +113,28 @@ def test_first_seed_haptic_law_holds_in_contact():
     assert a["signal"] == "F_q" and a["samples"] > 500
     assert a["rms_relative"] < 0.02
     json.dumps(m)
+
+
+def test_summary_gives_every_axis_and_flags_an_uncertified_negative_audit(tmp_path):
+    """Multi-axis errors are listed per axis; a negative audit without storage says W = 0."""
+    from pathlib import Path
+
+    from codegen.report import RunReport
+    axes = {"E1": {"initial": 0.002, "max": 2e-5, "rms": 4.7e-6, "settling_time": 0.2,
+                   "fall_time": 0.199},
+            "E2": {"initial": -0.001, "max": 1e-5, "rms": 1.3e-6, "settling_time": 0.3,
+                   "fall_time": None}}
+    m = {"error_output": "E1, E2", "error_initial": 0.002, "fall_time": None,
+         "error_rms": 4.7e-6, "error_axes": axes, "audit_min": -1.05, "dissipated_min": -1.05,
+         "storage": None}
+    report = RunReport(model="m", directory=Path(tmp_path), stages=(), certificate=None,
+                       validation={"max_error": 1e-13, "compared": 10, "passed": True},
+                       step_ns={}, metrics={"dig": m})
+    line = next(x for x in report.summary().splitlines() if "scenario dig" in x)
+    assert "E1(0) = 0.002, below 10% after 0.199 s, RMS 4.7e-06" in line
+    assert "E2(0) = -0.001, below 10% after never" in line
+    assert "audit min -1.05 J (< 0; no certified storage" in line
+    certified = RunReport(model="m", directory=Path(tmp_path), stages=(), certificate=True,
+                          validation=report.validation, step_ns={},
+                          metrics={"dig": {**m, "storage": "W", "audit_min": 3.0}})
+    assert "audit min 3 J (>= 0)" in certified.summary()
