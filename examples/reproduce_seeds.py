@@ -1009,6 +1009,8 @@ def status_of(checked: bool | None, ok: bool | None, why: str) -> str:
     ``ok`` None with an empty ``why`` means there is nothing to simulate (an identity):
     the row matches when the identity was re-checked.
     """
+    checked = None if checked is None else bool(checked)     # numpy booleans too
+    ok = None if ok is None else bool(ok)
     if checked is False:
         return "differs: the symbolic identity failed its re-check"
     if ok is True or (ok is None and not why and checked is True):

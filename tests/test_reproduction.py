@@ -12,6 +12,7 @@ import re
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import sympy
 
@@ -156,6 +157,8 @@ def test_page_lists_every_row_and_figure(fast):
 def test_status_rules():
     """matches needs a re-checked identity or a number within tolerance; reasons are kept."""
     assert R.status_of(True, None, "") == "matches"
+    assert R.status_of(None, np.bool_(True), "why") == "matches"      # a numpy comparison
+    assert R.status_of(None, np.bool_(False), "why") == "differs: why"
     assert R.status_of(None, None, "") .startswith("not reproduced: ")
     assert R.status_of(True, None, "no samples") == "not reproduced: no samples"
     assert R.status_of(True, False, "too big") == "differs: too big"
