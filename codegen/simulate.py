@@ -94,7 +94,7 @@ from bondgraph import BondGraph
 
 from .cbuild import (CompiledFunction, GeneratedCode, build_shared, dynamic_memory_calls,
                      generate_c, load)
-from .errors import CodegenError, ScenarioError
+from .errors import CodegenError
 from .faults import controller_initial, faulted_plant, released_inputs, sensor_sources
 from .plant import Plant, parameter_vector, plant_from_graph, plant_measure, rk4_substep
 from .scenario import Scenario, initial_state, read_scenario, sampling, sensor_errors
