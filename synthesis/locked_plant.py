@@ -91,6 +91,7 @@ import sympy
 
 from bondgraph.elements import PortRole
 
+from ._convert import as_expr
 from .control_law import DerivativeEstimate, InternalState
 from .errors import SynthesisError
 from .locked_steps import (PairDecomposition, ShapeCoordinationLaw, _adj, _christoffel, _det,
@@ -118,7 +119,7 @@ class _Jet:
         self.partial_memo: dict = {}
 
     def define(self, name: str, expr, description: str = ""):
-        expr = sympy.sympify(expr) if not isinstance(expr, sympy.Basic) else expr
+        expr = as_expr(expr)
         if expr.is_Atom:
             return expr
         sym = sympy.Symbol(f"{self.prefix}_{name}", real=True)
@@ -189,7 +190,7 @@ class _Jet:
             memo[node] = out
             return out
 
-        return d(sympy.sympify(expr))
+        return d(as_expr(expr))
 
     def partial(self, expr, base):
         """∂expr/∂base through the definitions (total in the base symbol)."""

@@ -42,6 +42,7 @@ from math import comb, factorial
 
 import sympy
 
+from ._convert import as_expr
 from .errors import SynthesisError
 
 __all__ = ["check_closed_loop"]
@@ -360,7 +361,7 @@ def _rows(x, laws, ev, n):
         return s[m] * factorial(m) % P
 
     def at0(e):
-        return ev(sympy.sympify(e)).c[0]
+        return ev(as_expr(e)).c[0]
 
     def dser(c):
         return [c[j + 1] * (j + 1) % P for j in range(n - 1)] + [0]
