@@ -5,21 +5,27 @@ For each model (the first seed ``hydraulic_teleop_1dof``, the non-seed
 the law is synthesized (:func:`synthesis.synthesize`), its C controller written
 and built into a temporary directory (:func:`codegen.artifacts.write_controller`,
 :func:`~codegen.artifacts.build_controller`), and a small C driver compiled with
-the generated Makefile's flags calls ``<name>_control`` N times on 1024
+the generated Makefile's flags (``-std=c99 ... -O2 -fno-math-errno`` and its
+default ``ARCH``, ``-march=native``) calls ``<name>_control`` N times on 1024
 precomputed measured vectors (sinusoids inside the declared ranges), timing the
 whole loop with ``clock_gettime``: ``c_ns_per_call`` from the thread's CPU
 clock (robust when other processes share the cores), ``c_wall_ns_per_call``
 from the monotonic clock; the best of several repetitions (``*_median`` their
-median). Printed per model, one JSON line::
+median); ``c_portable_ns_per_call`` the same driver built without ``ARCH``.
+The parameters are those of the first call throughout, so the step's
+parameter-only part (``<name>_prepare``, :mod:`codegen.parametric`) runs once.
+Printed per model, one JSON line::
 
     {"model": ..., "c_ns_per_call": ..., "step_flops": ..., "law_flops": ...,
      "clock_mhz": ..., "bound_ns": ..., "ratio_to_bound": ..., ...}
 
-* ``step_flops`` — operations of the generated step (``ControllerFunction.flops``:
-  the law, its discretisation, the guards and the fault flags);
-* ``law_flops`` — operations of the same discretised law without any guard
-  (a CasADi Function of the unguarded expressions, with CSE): the arithmetic
-  the step cannot avoid;
+* ``step_flops`` — operations of one generated step (``ControllerFunction.flops``:
+  the law, its discretisation, the guards and the fault flags, without the
+  parameter-only part, ``prepare_flops``);
+* ``law_flops`` — operations per step of the same discretised law without any
+  guard (a CasADi Function of the unguarded expressions, with CSE, its
+  parameter-only subexpressions cut off the same way: ``law_prepare_flops``;
+  ``law_flops_unsplit`` without the cut): the arithmetic the step cannot avoid;
 * ``bound_ns`` = ``law_flops`` / clock, one operation per cycle on one core
   (``step_bound_ns`` the same for ``step_flops``); the clock is the largest
   ``cpu MHz`` of /proc/cpuinfo (``--measure-clock``, or no /proc/cpuinfo: the
@@ -64,8 +70,9 @@ if str(ROOT) not in sys.path:
 import casadi as ca  # noqa: E402
 
 from bondgraph import load_model  # noqa: E402
-from codegen.artifacts import build_controller, write_controller  # noqa: E402
+from codegen.artifacts import MAKE_ARCH, build_controller, write_controller  # noqa: E402
 from codegen.controller import controller_function  # noqa: E402
+from codegen.parametric import group_parameters  # noqa: E402
 from codegen.translate import sx_of  # noqa: E402
 from synthesis import synthesize  # noqa: E402
 from synthesis.errors import SynthesisError  # noqa: E402
@@ -212,16 +219,44 @@ def unguarded(law):
     return inputs, assignments, outputs
 
 
-def law_flops(symbols, assignments, outputs) -> int:
-    """Operations of a CSE'd CasADi Function of the unguarded outputs."""
+def _grouped(expr, parameters: frozenset):
+    """``expr`` with every Add/Mul's parameter-only arguments as one sub-node."""
+    if expr.is_Atom:
+        return expr
+    args = [_grouped(a, parameters) for a in expr.args]
+    if isinstance(expr, (sympy.Add, sympy.Mul)):
+        return group_parameters(expr.func(*args, evaluate=False), parameters)
+    return expr.func(*args)
+
+
+def law_flops(symbols, assignments, outputs, parameters=()) -> tuple[int, int]:
+    """``(per step, once)``: operations of the CSE'd unguarded law, split as the step is.
+
+    The parameter-only subexpressions (grouped as :func:`group_parameters` does
+    for the step) are cut off with ``casadi.extract_parametric``: the first
+    number is what remains to be computed every step, the second what is
+    computed once per parameter set. Without ``parameters``: ``(all, 0)``.
+    """
+    parameters = frozenset(parameters)
     sx = ca.SX.sym("v", len(symbols))
     env = {s: sx[i] for i, s in enumerate(symbols)}
     for s, e in assignments:
-        env[s] = sx_of(e, env)
-    values = [sx_of(e, env) for e in outputs]
-    fn = ca.Function("law", [sx], [ca.vertcat(*values)], {"cse": True})
+        env[s] = sx_of(_grouped(e, parameters), env)
+    values = ca.vertcat(*[sx_of(_grouped(e, parameters), env) for e in outputs])
+    fn = ca.Function("law", [sx], [values], {"cse": True})
     skip = {ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST, ca.OP_PARAMETER}
-    return sum(1 for k in range(fn.n_instructions()) if fn.instruction_id(k) not in skip)
+
+    def count(f):
+        return sum(1 for k in range(f.n_instructions()) if f.instruction_id(k) not in skip)
+
+    if not parameters:
+        return count(fn), 0
+    v = fn.sx_in(0)
+    par = ca.vertcat(*[v[i] for i, s in enumerate(symbols) if s in parameters])
+    ret, syms, vals = ca.extract_parametric(fn.call([v])[0], par, {"extract_trivial": True})
+    once = ca.Function("once", [v], [ca.vertcat(*vals)], {"cse": True}) if vals else None
+    step = ca.Function("step", [v, ca.vertcat(*syms)] if syms else [v], [ret], {"cse": True})
+    return count(step), (count(once) if once is not None else 0)
 
 
 def _c_list(values) -> str:
@@ -239,16 +274,21 @@ def c_timing(law, name: str, directory: Path, calls: int, reps: int) -> dict:
             .replace("@LO@", _c_list(a for a, _ in ranges))
             .replace("@HI@", _c_list(b for _, b in ranges)))
     (directory / "bench.c").write_text(text, encoding="utf-8")
-    exe = directory / "bench"
-    subprocess.run(["gcc", *CFLAGS, "-o", str(exe), str(directory / "bench.c"),
-                    str(artifacts.source), "-lm"], check=True)
+    outs = {}
+    for tag, flags in (("", (*CFLAGS, MAKE_ARCH)), ("portable_", CFLAGS)):
+        exe = directory / f"bench{tag}"
+        subprocess.run(["gcc", *flags, "-o", str(exe), str(directory / "bench.c"),
+                        str(artifacts.source), "-lm"], check=True)
+        outs[tag] = subprocess.run([str(exe), str(calls), str(reps)], check=True,
+                                   capture_output=True, text=True).stdout.split()
     build = time.perf_counter() - start
-    out = subprocess.run([str(exe), str(calls), str(reps)], check=True, capture_output=True,
-                         text=True).stdout.split()
+    out, portable = outs[""], outs["portable_"]
     return {"c_ns_per_call": float(out[0]), "c_ns_median": float(out[1]),
             "c_wall_ns_per_call": float(out[2]), "c_wall_ns_median": float(out[3]),
-            "c_faulted_calls": int(out[4]), "c_calls": calls, "build_seconds": round(build, 2),
-            "inputs": ranges}
+            "c_portable_ns_per_call": float(portable[0]),
+            "c_portable_ns_median": float(portable[1]),
+            "arch_flags": MAKE_ARCH, "c_faulted_calls": int(out[4]), "c_calls": calls,
+            "build_seconds": round(build, 2), "inputs": ranges}
 
 
 def python_timings(law, ranges, calls: int) -> dict:
@@ -279,10 +319,12 @@ def python_timings(law, ranges, calls: int) -> dict:
         for _ in range(calls):
             fn(y, xc, p)
         best_ca = min(best_ca, (time.perf_counter() - t0) / calls)
+    per_step, once = law_flops(symbols, assignments, outputs, [s for s, _ in law.parameters])
     return {"lambdify_ns_per_call": round(best * 1e9, 1),
             "casadi_python_ns_per_call": round(best_ca * 1e9, 1),
-            "step_flops": ctl.flops, "guards": ctl.guards,
-            "law_flops": law_flops(symbols, assignments, outputs)}
+            "step_flops": ctl.flops, "prepare_flops": ctl.prepare_flops, "guards": ctl.guards,
+            "law_flops": per_step, "law_prepare_flops": once,
+            "law_flops_unsplit": law_flops(symbols, assignments, outputs)[0]}
 
 
 def measure(model: str, directory: Path, mhz: float, calls: int, reps: int,
@@ -313,9 +355,11 @@ def summary(row: dict) -> str:
     """One human-readable line of a row."""
     if "skipped" in row:
         return f"{row['model']}: skipped — {row['skipped'][:200]}"
-    return (f"{row['model']}: C step {row['c_ns_per_call']:.1f} ns/call "
-            f"({row['step_flops']} ops, {row['guards']} guard sites; unguarded law "
-            f"{row['law_flops']} ops -> bound {row['bound_ns']:.1f} ns at "
+    return (f"{row['model']}: C step {row['c_ns_per_call']:.1f} ns/call with "
+            f"{row['arch_flags']} ({row['c_portable_ns_per_call']:.1f} portable; "
+            f"{row['step_flops']} ops per step + {row['prepare_flops']} once per parameter "
+            f"set, {row['guards']} guard sites; unguarded law "
+            f"{row['law_flops']} ops per step -> bound {row['bound_ns']:.1f} ns at "
             f"{row['clock_mhz']:.0f} MHz, ratio {row['ratio_to_bound']:.2f}x); "
             f"lambdify {row['lambdify_over_c']:.0f}x, CasADi from Python "
             f"{row['casadi_python_over_c']:.0f}x slower")

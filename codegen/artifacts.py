@@ -5,8 +5,11 @@ Three separate steps, each a function:
 * :func:`write_controller` writes, into one directory,
 
   - ``<name>.c`` — CasADi's C code of ``<name>_step``
-    (:func:`codegen.controller.controller_function`) followed by a
-    convenience wrapper ``<name>_control`` with static work arrays;
+    (:func:`codegen.controller.controller_function`), written as
+    ``<name>_core(y, xc, <name>_prepare(p))`` (:mod:`codegen.parametric`: the
+    parameter-only subexpressions apart), followed by a convenience wrapper
+    ``<name>_control`` with static work arrays that runs ``<name>_prepare`` only
+    when the parameters change and ``<name>_core`` every step;
   - ``<name>.h`` — every input, state, output, fault flag and parameter
     with its unit and description, the sample period, index macros, the
     parameter struct ``<name>_params`` with its nominal values as the
@@ -15,8 +18,10 @@ Three separate steps, each a function:
   - ``main.c`` — runs the loop on synthetic sinusoidal measured data inside
     the declared ranges and prints the per-step time (min, median, p99, max
     in ns, ``clock_gettime``);
-  - ``Makefile`` — ``gcc -std=c99 -Wall -Wextra -Werror -O2 -fno-math-errno``;
-    targets ``main`` (the default), ``lib<name>.so``, ``run``, ``clean``;
+  - ``Makefile`` — ``gcc -std=c99 -Wall -Wextra -Werror -O2 -fno-math-errno
+    $(ARCH)``, ``ARCH ?= -march=native`` (:data:`MAKE_ARCH`; ``make ARCH=`` for a
+    portable build); targets ``main`` (the default), ``lib<name>.so``, ``run``,
+    ``clean``;
   - ``manifest.json`` — sha256 of the law's canonical JSON, of the
     generator's own source, the casadi/sympy/bondsynth versions and the
     sha256 of every file. When it matches and the files are intact, nothing
@@ -41,8 +46,10 @@ The C API (see the header)::
                        double* u, double* fault);
 
 updates ``xc`` in place and returns the number of fault flags set (0: a clean
-step) or -1 if the CasADi function failed. It uses static work arrays, so it
-is not re-entrant.
+step) or -1 if a CasADi function failed. It uses static work arrays and keeps
+the derived parameters ``pd`` of the last ``*p`` (recomputed when ``*p`` differs
+byte for byte), so it is not re-entrant; ``<name>_prepare`` and ``<name>_core``
+(CasADi's C API) are, with caller-owned ``pd`` and work arrays.
 
 Structural preconditions: those of :func:`~codegen.controller.controller_function`;
 parameter names are C identifiers.
@@ -302,7 +309,9 @@ def _header(law, ctl: ControllerFunction, casadi_header: str) -> str:
              f"sympy {sympy.__version__}); do not edit, regenerate with `bondsynth codegen`.",
              " *",
              f" * Sample period: {ctl.sample_period!r} s: call {name}_control once per period.",
-             f" * Step: {ctl.flops} operations, {ctl.guards} guard sites, no dynamic memory.",
+             f" * Step: {ctl.flops} operations, {ctl.guards} guard sites, no dynamic memory;",
+             f" * {ctl.prepare_flops} more, parameter-only, once per parameter set ({name}_control",
+             " * recomputes them when *p differs byte for byte from the previous call's).",
              " *"]
 
     def block(title, chans, extra=None, units=True):
@@ -342,7 +351,8 @@ def _header(law, ctl: ControllerFunction, casadi_header: str) -> str:
               f"#define {up}_SAMPLE_PERIOD {_num(ctl.sample_period)}",
               f"#define {up}_NY {len(ctl.inputs)}", f"#define {up}_NX {len(ctl.states)}",
               f"#define {up}_NU {len(ctl.outputs)}", f"#define {up}_NP {len(ctl.parameters)}",
-              f"#define {up}_NFAULT {len(ctl.faults)}", ""]
+              f"#define {up}_NFAULT {len(ctl.faults)}",
+              f"#define {up}_NPD {ctl.prepare.size1_out(0)}", ""]
     for prefix, chans in (("Y", ctl.inputs), ("XC", ctl.states), ("U", ctl.outputs),
                           ("FAULT", ctl.faults)):
         lines += [f"#define {up}_{prefix}_{c.name} {k}" for k, c in enumerate(chans)]
@@ -355,8 +365,10 @@ def _header(law, ctl: ControllerFunction, casadi_header: str) -> str:
               f"#define {up}_PARAMS_DEFAULT {{ {default} }}",
               f"#define {up}_XC_INITIAL {{ {initial} }}", "",
               "/* One step: reads y and xc, writes u and fault, replaces xc by xc_next.",
-              f" * Returns the number of fault flags set (0: a clean step), -1 if {fn} failed.",
-              " * Static work arrays: not re-entrant. */",
+              " * Returns the number of fault flags set (0: a clean step), -1 if a CasADi",
+              f" * function failed. Equals {fn}(y, xc, p) = {ctl.core.name()}(y, xc,",
+              f" * {ctl.prepare.name()}(p)); the pd of the last p is kept in static storage and",
+              " * recomputed when *p changes. Static work arrays: not re-entrant. */",
               f"int {name}_control(const double* y, double* xc, const {name}_params* p, "
               f"double* u, double* fault);", "", "#ifdef __cplusplus", "}", "#endif",
               f"#endif /* {up}_H */", ""]
@@ -364,41 +376,66 @@ def _header(law, ctl: ControllerFunction, casadi_header: str) -> str:
 
 
 def _wrapper(ctl: ControllerFunction) -> str:
-    name, up, fn = ctl.name, ctl.name.upper(), ctl.function_name
-    copies = "\n".join(f"  pv[{k}] = p->{n};" for k, (n, _) in enumerate(ctl.parameters))
+    name, up = ctl.name, ctl.name.upper()
+    core, prep = ctl.core.name(), ctl.prepare.name()
+    copies = "\n".join(f"    pv[{k}] = p->{n};" for k, (n, _) in enumerate(ctl.parameters))
     if not ctl.parameters:
-        copies = "  (void)p;"
+        copies = "    (void)pv;"
     return f"""
-/* ---- bondsynth: the convenience wrapper of {fn} ---- */
+/* ---- bondsynth: the convenience wrapper of {core} and {prep} ---- */
+#include <string.h>
 #include "{name}.h"
 
 #define {up}_ATLEAST1(n) ((n) > 0 ? (n) : 1)
+#define {up}_MAX(a, b) ((a) > (b) ? (a) : (b))
 
 int {name}_control(const double* y, double* xc, const {name}_params* p, double* u,
                    double* fault) {{
-  static casadi_int iw[{up}_ATLEAST1({fn}_SZ_IW)];
-  static casadi_real w[{up}_ATLEAST1({fn}_SZ_W)];
+  static casadi_int iw[{up}_ATLEAST1({up}_MAX({core}_SZ_IW, {prep}_SZ_IW))];
+  static casadi_real w[{up}_ATLEAST1({up}_MAX({core}_SZ_W, {prep}_SZ_W))];
   static casadi_real pv[{up}_ATLEAST1({up}_NP)];
+  static casadi_real pd[{up}_ATLEAST1({up}_NPD)];
   static casadi_real xn[{up}_ATLEAST1({up}_NX)];
   static casadi_real nothing[1];
-  const casadi_real* arg[{up}_ATLEAST1({fn}_SZ_ARG)];
-  casadi_real* res[{up}_ATLEAST1({fn}_SZ_RES)];
+  static {name}_params prepared_for;
+  static int prepared = 0;
+  const casadi_real* arg[{up}_ATLEAST1({up}_MAX({core}_SZ_ARG, {prep}_SZ_ARG))];
+  casadi_real* res[{up}_ATLEAST1({up}_MAX({core}_SZ_RES, {prep}_SZ_RES))];
   int k, set = 0;
-  for (k = 0; k < {up}_ATLEAST1({fn}_SZ_ARG); ++k) arg[k] = 0;
-  for (k = 0; k < {up}_ATLEAST1({fn}_SZ_RES); ++k) res[k] = 0;
+  for (k = 0; k < {up}_ATLEAST1({up}_MAX({core}_SZ_ARG, {prep}_SZ_ARG)); ++k) arg[k] = 0;
+  for (k = 0; k < {up}_ATLEAST1({up}_MAX({core}_SZ_RES, {prep}_SZ_RES)); ++k) res[k] = 0;
+  if (!prepared || memcmp(&prepared_for, p, sizeof prepared_for) != 0) {{
+    /* a new parameter set: its parameter-only subexpressions, once */
 {copies}
+    arg[0] = pv;
+    res[0] = {up}_NPD > 0 ? pd : nothing;
+    prepared = 0;
+    if ({prep}(arg, res, iw, w, 0) != 0) return -1;
+    prepared_for = *p;
+    prepared = 1;
+  }}
   arg[0] = y;
   arg[1] = xc;
-  arg[2] = pv;
+  arg[2] = pd;
   res[0] = {up}_NU > 0 ? u : nothing;
   res[1] = xn;
   res[2] = {up}_NFAULT > 0 ? fault : nothing;
-  if ({fn}(arg, res, iw, w, 0) != 0) return -1;
+  if ({core}(arg, res, iw, w, 0) != 0) return -1;
   for (k = 0; k < {up}_NX; ++k) xc[k] = xn[k];
   for (k = 0; k < {up}_NFAULT; ++k) set += fault[k] != 0.0;
   return set;
 }}
 """
+
+
+def _c_functions(ctl: ControllerFunction) -> list:
+    """``<name>_step`` as ``core(y, xc, prepare(p))``, then ``core`` and ``prepare``."""
+    f = ctl.function
+    y, xc, p = (ca.MX.sym(f.name_in(i), f.size_in(i)) for i in range(3))
+    (pd,) = ctl.prepare.call([p])
+    step = ca.Function(f.name(), [y, xc, p], ctl.core.call([y, xc, pd]),
+                       ["y", "xc", "p"], ["u", "xc_next", "fault"])
+    return [step, ctl.core, ctl.prepare]
 
 
 def _main_c(law, ctl: ControllerFunction) -> str:
@@ -467,10 +504,19 @@ int main(void) {{
 """
 
 
+#: The Makefile's default ``ARCH``: the build machine's instruction set. C99 without
+#: FMA contraction (``-std=c99`` implies ``-ffp-contract=off``), so the results are
+#: those of the portable build; VEX encoding saves register copies and spills.
+MAKE_ARCH = "-march=native"
+
+
 def _makefile(name: str) -> str:
     return (f"# Builds the example loop and the shared library of {name} (bondsynth codegen).\n"
+            "# ARCH: the target's instruction set (default: this machine's). Set ARCH= for a\n"
+            "# portable x86-64/generic build, or the target's -march/-mcpu when cross-compiling.\n"
             "CC = gcc\n"
-            "CFLAGS = -std=c99 -Wall -Wextra -Werror -O2 -fno-math-errno\n"
+            f"ARCH ?= {MAKE_ARCH}\n"
+            "CFLAGS = -std=c99 -Wall -Wextra -Werror -O2 -fno-math-errno $(ARCH)\n"
             "LDLIBS = -lm\n\n"
             "main: main.c " f"{name}.c {name}.h\n"
             f"\t$(CC) $(CFLAGS) -o $@ main.c {name}.c $(LDLIBS)\n\n"
@@ -555,7 +601,7 @@ def write_controller(law, directory, *, name: str | None = None,
     _c_names([n for n, _ in ctl.parameters], "parameter names")
     _c_names([c.name for c in ctl.inputs + ctl.outputs + ctl.states], "signal names")
     with tempfile.TemporaryDirectory(prefix="bondsynth-codegen-") as tmp:
-        generated = generate_c(ctl.function, tmp, name=name)
+        generated = generate_c(_c_functions(ctl), tmp, name=name)
         casadi_source = generated.source.read_text(encoding="utf-8")
         casadi_header = generated.header.read_text(encoding="utf-8")
     texts = {f"{name}.c": casadi_source + _wrapper(ctl),

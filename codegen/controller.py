@@ -124,6 +124,7 @@ from sympy.core.relational import Relational
 from sympy.logic.boolalg import BooleanAtom, BooleanFunction
 
 from .errors import CodegenError, shorten
+from .parametric import group_parameters, split_parametric
 from .translate import sx_of
 
 __all__ = ["Channel", "ControllerFunction", "StepValues", "controller_function",
@@ -225,9 +226,18 @@ class ControllerFunction:
     sample_period : float
         T in seconds.
     flops : int
-        Operations of the SX graph (inputs, outputs and constants not counted).
+        Operations of one step once the parameters are prepared: those of
+        ``core`` (inputs, outputs and constants not counted).
     guards : int
         Number of guard sites in the step.
+    prepare : casadi.Function
+        ``<name>_prepare:(p) -> pd``, the step's parameter-only subexpressions
+        (:func:`codegen.parametric.split_parametric`); run once per parameter set.
+    core : casadi.Function
+        ``<name>_core:(y, xc, pd) -> (u, xc_next, fault)``; ``core(y, xc,
+        prepare(p))`` equals ``function(y, xc, p)`` bit for bit.
+    prepare_flops : int
+        Operations of ``prepare``.
     """
 
     name: str
@@ -241,6 +251,9 @@ class ControllerFunction:
     sample_period: float
     flops: int
     guards: int
+    prepare: Any = None
+    core: Any = None
+    prepare_flops: int = 0
 
     @property
     def function_name(self) -> str:
@@ -271,7 +284,8 @@ class ControllerFunction:
             unit = f" [{c.unit}]" if c.unit else ""
             return f"    {c.name}{unit}" + (f" — {c.description}" if c.description else "")
         lines = [f"{self.function_name}: sample period {self.sample_period:g} s, "
-                 f"{self.flops} operations, {self.guards} guard sites"]
+                 f"{self.flops} operations per step (+{self.prepare_flops} once per "
+                 f"parameter set), {self.guards} guard sites"]
         for title, chans in (("y (measured)", self.inputs), ("xc (state)", self.states),
                              ("u (commands)", self.outputs), ("fault", self.faults)):
             lines.append(f"  {title}:")
@@ -289,7 +303,7 @@ class ControllerFunction:
                 "parameters": {n: v for n, v in self.parameters},
                 "initial_state": list(self.initial_state),
                 "sample_period": self.sample_period, "flops": self.flops,
-                "guards": self.guards}
+                "prepare_flops": self.prepare_flops, "guards": self.guards}
 
 
 # --------------------------------------------------------------------------- backends
@@ -416,9 +430,10 @@ def _proved(node, prop: str) -> bool:
 class _Walker:
     """Evaluates sympy trees with a backend and records guard sites (flag, condition)."""
 
-    def __init__(self, backend, values: dict):
+    def __init__(self, backend, values: dict, parameters: frozenset = frozenset()):
         self.b = backend
         self.values = dict(values)
+        self.parameters = parameters     # grouped into parameter-only sub-nodes (SX only)
         self.memo: dict = {}
         self.sites: dict[str, list] = {}
         self.finite: list = []           # values of the path-free non_finite sites
@@ -441,6 +456,11 @@ class _Walker:
             self.finite.append(value)
 
     def __call__(self, node, path=None, key=()):
+        if self.parameters and isinstance(node, (sympy.Add, sympy.Mul)):
+            node = group_parameters(node, self.parameters)
+        return self._visit(node, path, key)
+
+    def _visit(self, node, path, key):
         if isinstance(node, sympy.Symbol):
             try:
                 return self.values[node]
@@ -600,14 +620,19 @@ def _check_law(law) -> None:
                            + "; ".join(problems))
 
 
-def _step(law, backend, y, xc, p):
-    """``(u, xc_next, flags, guard count)`` of one step with ``backend`` values."""
+def _step(law, backend, y, xc, p, *, group: bool = False):
+    """``(u, xc_next, flags, guard count)`` of one step with ``backend`` values.
+
+    ``group``: parameter-only arguments of every Add/Mul form one sub-node
+    (:func:`codegen.parametric.group_parameters`), for the split of the SX step.
+    """
     b = backend
+    parameters = frozenset(s for s, _ in law.parameters) if group else frozenset()
     ns = len(law.states)
     values = {m.symbol: v for m, v in zip(law.measured, y)}
     values.update({s: v for (s, _), v in zip(law.parameters, p)})
     values.update({s.symbol: v for s, v in zip(law.states, xc[:ns])})
-    walk = _Walker(b, values)
+    walk = _Walker(b, values, parameters)
     roots = []
     period = b.const(float(law.sample_period))
     initialised = b.not_(b.eq0(xc[-1]))
@@ -715,11 +740,6 @@ def _initial_state(law) -> tuple[float, ...]:
     return tuple(out) + (0.0,) * len(law.estimates) + (0.0,)
 
 
-def _count_flops(f) -> int:
-    skip = {ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST, ca.OP_PARAMETER}
-    return sum(1 for k in range(f.n_instructions()) if f.instruction_id(k) not in skip)
-
-
 def controller_function(law, *, name: str | None = None, monitor=None) -> ControllerFunction:
     """The controller step of ``law`` as one named CasADi Function.
 
@@ -772,7 +792,7 @@ def controller_function(law, *, name: str | None = None, monitor=None) -> Contro
     y, xc, p = ca.SX.sym("y", ny), ca.SX.sym("xc", nx + nm), ca.SX.sym("p", np_)
     ys, xcs, ps = [y[i] for i in range(ny)], [xc[i] for i in range(nx + nm)], \
         [p[i] for i in range(np_)]
-    u, xn, flags, guards = _step(law, _SX(), ys, xcs[:nx], ps)
+    u, xn, flags, guards = _step(law, _SX(), ys, xcs[:nx], ps, group=True)
     if monitor is not None:               # codegen.monitor: the passivity observer
         extra, flags["passivity_observer"] = monitor.extend(law, ys, xcs[:nx], xcs[nx:], ps, u)
         xn = list(xn) + extra
@@ -781,6 +801,7 @@ def controller_function(law, *, name: str | None = None, monitor=None) -> Contro
                       ca.densify(ca.vertcat(*xn)),
                       ca.densify(ca.vertcat(*flags.values()))],
                      ["y", "xc", "p"], ["u", "xc_next", "fault"], {"cse": True})
+    split = split_parametric(name, fn)
     inputs, outputs, states = _channels(law)
     initial = _initial_state(law)
     if monitor is not None:
@@ -793,7 +814,8 @@ def controller_function(law, *, name: str | None = None, monitor=None) -> Contro
         faults=tuple(Channel(n, "", FAULTS[n]) for n in flags),
         parameters=tuple((str(s), float(v)) for s, v in law.parameters),
         initial_state=initial, sample_period=float(law.sample_period),
-        flops=_count_flops(fn), guards=guards)
+        flops=split.core_flops, guards=guards, prepare=split.prepare, core=split.core,
+        prepare_flops=split.prepare_flops)
 
 
 def reference_step(law, y: Sequence[float], xc: Sequence[float],

@@ -85,6 +85,27 @@ def test_compiled_guards_are_finite(built, model):
         assert fault.any()
 
 
+def test_wrapper_reprepares_when_the_parameters_change(built):
+    """<name>_control recomputes the parameter-only part for a new p (no stale pd) and back."""
+    from codegen.artifacts import _Library
+
+    law, _, library = built[MODELS[0]]
+    lib = _Library(library, law.name, law)
+    ctl = controller_function(law)
+    p0 = list(ctl.nominal_parameters)
+    p1 = [v * 1.37 if v else 0.5 for v in p0]
+    y = [0.5 * (lo + hi) + 0.1 * (hi - lo) for lo, hi in
+         (dict(law.ranges).get(m.symbol, (-1.0, 1.0)) for m in law.measured)]
+    xc = list(ctl.initial_state)
+    for p in (p0, p1, p1, p0):
+        u, _, fault, _ = lib(y, xc, p, len(ctl.faults))
+        ref = reference_step(law, y, xc, p)
+        assert tuple(fault) == ref.fault
+        for got, want in zip(u, ref.u):
+            assert abs(got - want) <= 1e-10 * max(abs(want), 1e-300)
+    assert reference_step(law, y, xc, p0).u != reference_step(law, y, xc, p1).u
+
+
 def test_manifest_reuse_and_force(tmp_path):
     """A second write rewrites nothing; force=True rewrites; a changed file is regenerated."""
     law = law_of(MODELS[0])
