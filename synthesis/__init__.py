@@ -89,6 +89,7 @@ from .locked import DesiredLockedSystem, LockedSystemDesign, locked_system_desig
 from .measurement import in_measured, measurement_map
 from .objective import PROCEDURES, ControlObjective, StepSpec, read_objective
 from .passification import PassifiedValve, passify_valve
+from .passification_signed import SignedPassifiedValve, passify_signed_valve
 from .pipeline import synthesize
 from .valve_coordination import ValveCoordinationLaw, coordinate_through_valve
 from .passivity import System, verify_passivity
@@ -120,7 +121,7 @@ __all__ = [
     "InertiaSplit", "decoupled_inertia",
     "Part", "CompositeCertificate", "compose", "lemma1",
     "ElementPower", "VerifyResult", "verify_model",
-    "PassifiedValve", "passify_valve", "CoordinationLaw", "coordination_law",
+    "PassifiedValve", "passify_valve", "SignedPassifiedValve", "passify_signed_valve", "CoordinationLaw", "coordination_law",
     "Body", "PassiveDecomposition", "passive_decomposition", "decompose_model", "model_inertia",
     "Signal", "Definition", "InternalState", "DerivativeEstimate", "Command", "StepRecord",
     "ControlLaw", "PROCEDURES", "StepSpec", "ControlObjective", "read_objective",

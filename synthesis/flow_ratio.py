@@ -31,8 +31,9 @@ both orifice equations and the flow ratio, they reproduce F_L, and the
 resulting flow equals the Eq 3–7 form on each branch. The load-flow law in
 P_L, Q_1 = A_1 K_Q x_v √(1 − sgn(x_v) A_1 P_L/(A_s P_s)), is what a model
 file declares for the valve's modulated flow source on the P_L junction;
-:func:`synthesis.passification.passify_valve` then applies unchanged
-(structural preconditions as there).
+:func:`synthesis.passification.passify_valve` passifies it (its no-load gain
+K_Q differs between x_v >= 0 and x_v < 0, which the procedure hands to
+:mod:`synthesis.passification_signed`; structural preconditions as there).
 
 Preconditions (a :class:`SynthesisError` names the violation): A_1, A_2, K_v,
 P_s positive symbols or numbers; tank pressure 0 (gauge).

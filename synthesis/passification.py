@@ -20,7 +20,9 @@ names the element and what is wrong):
   effort source without a law (the spool force u) and nothing else; and the
   **load pressure** P_L, a ``De`` at the valve's 0-junction or at its bond
   (for an ``MR``, its bond effort ``e``);
-* the flow at no load is linear in x_v with a positive gain K_q.
+* the flow at no load is linear in x_v with a positive gain K_q (a gain that
+  depends on sgn(x_v), as for a single-rod cylinder, goes to
+  :mod:`synthesis.passification_signed`).
 
 Nothing depends on the elements' names: the spool, its force and the
 detectors are found through the signal bonds, the detectors' ``at`` and the
@@ -69,26 +71,28 @@ using an electrohydraulic passive valve" (Theorem 1, Eq 17–22, 43/44).
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 import sympy
 
-from bondgraph.causality import assign_causality
-from bondgraph.elements import BondGraph, Element, ElementKind
-from bondgraph.equations import derive_state_equations
-from bondgraph.expressions import parse_expression
+from bondgraph.elements import BondGraph
 from bondgraph.linearize import Linearization, transfer_function
 
-from ._convert import as_expr
 from .errors import SynthesisError
+from .valve_structure import (
+    _fresh,
+    _resolve,
+    _spool_rows,
+    _spring_and_g2,
+    _valve_structure,
+    _where,
+)
 from .passivity import System, verify_passivity
 from .signs import Nonnegative, is_zero, nonincreasing_fact
 from .supply import StorageFunction, SupplyRate, SupplyTerm
 
 __all__ = ["PassifiedValve", "passify_valve"]
 
-_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
 @dataclass(frozen=True)
@@ -149,6 +153,9 @@ class PassifiedValve:
     derived : tuple of (Symbol, Expr)
         The model's derived parameters (value an expression of other
         parameters), for :meth:`expand`.
+    branch_gains, K_bar : tuple of sympy.Expr, sympy.Expr
+        The no-load gains on x_v >= 0 and x_v < 0 and the reference gain K̄ of
+        the storage (here all K_q; see :mod:`synthesis.passification_signed`).
     """
 
     valve: str
@@ -199,6 +206,8 @@ class PassifiedValve:
     s: sympy.Symbol
     velocity: sympy.Expr
     derived: tuple = ()
+    branch_gains: tuple = ()
+    K_bar: sympy.Expr | None = None
 
     @property
     def holds(self) -> bool:
@@ -267,129 +276,6 @@ def _verdict(res) -> str:
 
 
 # -- structure ------------------------------------------------------------------------------
-def _where(graph: BondGraph) -> str:
-    return graph.source or graph.name
-
-
-def _junction_of(graph: BondGraph, at: str | None, kind: ElementKind) -> str | None:
-    """The junction of ``kind`` a detector's ``at`` names (directly, or a bond's end there)."""
-    if at is None:
-        return None
-    try:
-        el = graph.element(at)
-    except KeyError:
-        el = None
-    if el is not None:
-        return el.name if el.kind is kind else None
-    try:
-        bond = graph.bond(at)
-    except KeyError:
-        return None
-    for end in (bond.tail.element, bond.head.element):
-        if graph.element(end).kind is kind:
-            return end
-    return None
-
-
-def _spool_parts(graph: BondGraph, valve: Element, detector: Element):
-    """(junction, I element, Se element) of the spool, or raise."""
-    where = _where(graph)
-    junction = _junction_of(graph, detector.at, ElementKind.ONE)
-    if junction is None:
-        raise SynthesisError(f"{where}: {valve.label}: the spool position {detector.label} "
-                             f"reads '{detector.at}', which is not a 1-junction; the spool "
-                             "position must integrate the velocity of the spool's 1-junction")
-    inertias, efforts, others = [], [], []
-    for b in graph.bonds_at(junction):
-        el = graph.element(b.other(junction).element)
-        if el.kind is ElementKind.I:
-            inertias.append(el)
-        elif el.kind is ElementKind.SE and el.effort is None:
-            efforts.append(el)
-        else:
-            others.append(el)
-    if len(inertias) != 1 or len(efforts) != 1 or others:
-        found = ", ".join(graph.element(b.other(junction).element).label
-                          for b in graph.bonds_at(junction))
-        raise SynthesisError(f"{where}: {valve.label}: the spool junction 1:{junction} (read by "
-                             f"{detector.label}) must carry exactly one I (the spool mass) and "
-                             f"one effort source without a law (the spool force) and nothing "
-                             f"else; it carries {found} — model the spool as a bare mass "
-                             "driven by a force (springs and damping belong to the control law)")
-    return junction, inertias[0], efforts[0]
-
-
-def _find_signals(graph: BondGraph, valve: Element, load_junction: str, valve_bond):
-    """(spool detector, load-pressure detector or None) among the signals into the valve."""
-    where = _where(graph)
-    spool, pressure, other = [], [], []
-    for sig in graph.signals_to(valve.name):
-        try:
-            el = graph.element(sig.source)
-        except KeyError:
-            other.append(sig.source)
-            continue
-        if el.kind is ElementKind.DF and el.integrate:
-            spool.append(el)
-        elif el.kind is ElementKind.DE and not el.integrate and (
-                el.at in (load_junction, valve_bond.name)):
-            pressure.append(el)
-        else:
-            other.append(el.label)
-    if not spool:
-        raise SynthesisError(f"{where}: {valve.label}: no spool-position signal — expected an "
-                             "integrated Df (integrate = true) at the spool's 1-junction, "
-                             "signal-bonded to the valve; the passification needs the spool "
-                             "to be a mass driven by a force")
-    if len(spool) > 1:
-        names = ", ".join(e.label for e in spool)
-        raise SynthesisError(f"{where}: {valve.label}: several spool-position signals ({names}); "
-                             "a single-stage valve has one spool (multi-stage valves are not "
-                             "supported yet)")
-    if other:
-        raise SynthesisError(f"{where}: {valve.label}: the law receives signals other than the "
-                             f"spool position and the load pressure: {', '.join(other)}")
-    if len(pressure) > 1:
-        raise SynthesisError(f"{where}: {valve.label}: several load-pressure detectors "
-                             f"({', '.join(e.label for e in pressure)}); expected one")
-    return spool[0], (pressure[0] if pressure else None)
-
-
-def _mass(graph: BondGraph, valve: Element, inertia: Element, p: sympy.Symbol, eqs):
-    """ε from the spool's energy p²/(2ε), or raise."""
-    where = _where(graph)
-    h = sympy.diff(eqs.energy, p)          # the flow of the I: ∂H/∂p
-    inv = sympy.cancel(sympy.diff(h, p))
-    if (p in inv.free_symbols or not is_zero(h - inv * p) or inv.is_positive is not True):
-        raise SynthesisError(f"{where}: {valve.label}: the spool {inertia.label} must be a "
-                             f"constant positive mass (energy p**2/(2*epsilon)); its flow is "
-                             f"{h}")
-    return sympy.cancel(1 / inv)
-
-
-def _resolve(graph: BondGraph, value, what: str, names: dict, nonneg: bool = False):
-    """A gain given as a sympy expression, a parameter name or an expression string."""
-    if isinstance(value, str):
-        if _IDENT.match(value):
-            if value in names:
-                return names[value]
-            sym = (sympy.Symbol(value, real=True, nonnegative=True) if nonneg
-                   else sympy.Symbol(value, positive=True))
-            names[value] = sym
-            return sym
-        return parse_expression(value, names, where=what, source=graph.source)
-    return as_expr(value)
-
-
-def _fresh(graph: BondGraph, name: str, taken: set) -> sympy.Symbol:
-    if name in taken:
-        raise SynthesisError(f"{_where(graph)}: the name '{name}' that the passification uses "
-                             "for a signal is already a name in the model; rename it there "
-                             "(or choose another command name)")
-    taken.add(name)
-    return sympy.Symbol(name, real=True)
-
-
 def _eq17(b, a, gv, eps, vel, xv, pl, fx, what, g_2):
     """Eq 17: u = -B xv_dot - A P_L - gamma_v B x_v + (eps/B)(w_hat_dot - g2 sgn z) + F_x."""
     z_expr = vel - (fx - a * pl) / b
@@ -415,9 +301,8 @@ def _branchwise(expr, fn):
     return fn(expr)
 
 
-# -- the procedure ----------------------------------------------------------------------------
 def passify_valve(graph: BondGraph, *, valve: str, B, A, gamma_v, g2=0,
-                  command: str = "F_x") -> PassifiedValve:
+                  command: str = "F_x", K_bar=None) -> PassifiedValve:
     """Derive and certify the passification of a valve (Theorem 1 of the first seed).
 
     Parameters
@@ -436,12 +321,17 @@ def passify_valve(graph: BondGraph, *, valve: str, B, A, gamma_v, g2=0,
         The robustness gain g₂ (default 0); a new name gets ``nonnegative=True``.
     command : str, keyword-only
         Name of the valve command symbol F_x (its derivative is ``<command>_dot``).
+    K_bar : sympy.Expr or str, keyword-only
+        Reference gain K̄ > 0 of the storage's z-part (default: the larger branch
+        gain). A law whose no-load gain depends on sgn(x_v), or any law when
+        K_bar is given, is passified by :mod:`synthesis.passification_signed`.
 
     Returns
     -------
     PassifiedValve
-        The derivation with both certificates. A law that is not shown
-        nonincreasing in P_L (K_t ≥ 0 not shown) is no error: the certificates
+        The derivation with both certificates (a
+        :class:`~synthesis.passification_signed.SignedPassifiedValve` for a
+        sign-dependent gain). A law that is not shown nonincreasing in P_L (K_t ≥ 0 not shown) is no error: the certificates
         then come back with ``holds`` False (a counterexample) or None.
 
     Raises
@@ -460,78 +350,45 @@ def passify_valve(graph: BondGraph, *, valve: str, B, A, gamma_v, g2=0,
     4*m_s*(B + m_s*s)/(B*(B + 2*m_s*s)**2)
     """
     where = _where(graph)
-    try:
-        el = graph.element(valve)
-    except KeyError:
-        raise SynthesisError(f"{where}: there is no element '{valve}' to passify") from None
-    if el.kind not in (ElementKind.MSF, ElementKind.MR):
-        raise SynthesisError(f"{where}: {el.label} is not a modulated flow source (MSf) or an "
-                             "MR; the passification transform applies to a valve whose flow "
-                             "law is modulated by its spool position")
-    bonds = graph.bonds_at(el.name)
-    if len(bonds) != 1:
-        raise SynthesisError(f"{where}: {el.label} has {len(bonds)} power bonds; expected one")
-    bond = bonds[0]
-    load_junction = bond.other(el.name).element
-    if graph.element(load_junction).kind is not ElementKind.ZERO:
-        raise SynthesisError(f"{where}: {el.label}: its bond reaches "
-                             f"{graph.element(load_junction).label}, not a 0-junction; the "
-                             "valve must feed a load-pressure 0-junction")
-    detector, pressure = _find_signals(graph, el, load_junction, bond)
-    junction, inertia, force = _spool_parts(graph, el, detector)
-
-    # the load-flow law Q_L(x_v, P_L), oriented into the load junction
-    params = {p.name: p.symbol for p in graph.parameters}
-    out_sign = 1 if bond.tail.element == el.name else -1
-    if el.kind is ElementKind.MSF:
-        if el.flow is None:
-            raise SynthesisError(f"{where}: {el.label} has no flow law")
-        law = el.flow.value
-        xv = next((s for s in law.free_symbols if s.name == detector.name), None)
-        if pressure is None:
-            raise SynthesisError(f"{where}: {el.label}: no load-pressure signal — expected a De "
-                                 f"at 0:{load_junction} (or at the valve's bond) signal-bonded "
-                                 "to the valve")
-        pl = next((s for s in law.free_symbols if s.name == pressure.name), None)
-        if pl is None:
-            pl = sympy.Symbol(pressure.name, real=True)
-        flow = out_sign * law
-    else:
-        if el.flow is None:
-            raise SynthesisError(f"{where}: {el.label}: an MR valve needs a flow law in e "
-                                 "(its bond effort, the load pressure)")
-        law = el.flow.value
-        xv = next((s for s in law.free_symbols if s.name == detector.name), None)
-        e_sym = next((s for s in law.free_symbols if s.name == "e"), sympy.Symbol("e", real=True))
-        name = pressure.name if pressure is not None else f"P_{load_junction}"
-        pl = sympy.Symbol(name, real=True)
-        # the law's f is the flow INTO the MR (power e*f positive into it, whichever way the
-        # bond is drawn), so the flow it delivers to the junction is -f, at pressure e
-        flow = -law.xreplace({e_sym: pl})
-        if pressure is not None:
-            flow = flow.xreplace({s: pl for s in law.free_symbols if s.name == pressure.name})
-    if xv is None:
-        raise SynthesisError(f"{where}: {el.label}: the law {law} does not use the spool "
-                             f"position {detector.name}")
-    extra = {s for s in flow.free_symbols if s not in (xv, pl) and s.name not in params}
-    if extra:
-        raise SynthesisError(f"{where}: {el.label}: the law uses "
-                             f"{', '.join(sorted(map(str, extra)))} besides the spool position, "
-                             "the load pressure and parameters")
+    v = _valve_structure(graph, valve)
+    el, detector, inertia, force = v["el"], v["detector"], v["inertia"], v["force"]
+    params, flow, xv, pl = v["params"], v["flow"], v["xv"], v["pl"]
 
     # flow gains (Eq 4-7)
     no_load = sympy.piecewise_fold(flow.xreplace({pl: sympy.Integer(0)}))
     k_q = sympy.cancel(no_load / xv)
-    if xv in k_q.free_symbols or k_q.has(sympy.Piecewise) or k_q.has(sympy.sign):
-        raise SynthesisError(f"{where}: {el.label}: at zero load the flow {no_load} is not "
-                             f"linear in {xv}; the passification needs Q_L = K_q*{xv} at "
-                             "P_L = 0 with one gain K_q (a gain that depends on sgn(x_v), as "
-                             "for a single-rod cylinder, would make the storage W_v jump where "
-                             "x_v changes sign)")
+    if K_bar is not None or xv in k_q.free_symbols or k_q.has(sympy.Piecewise, sympy.sign):
+        # a gain that depends on sgn(x_v) (single-rod cylinder): the generalised Theorem 1
+        from .passification_signed import passify_signed_valve
+        return passify_signed_valve(graph, valve=valve, B=B, A=A, gamma_v=gamma_v, g2=g2,
+                                    command=command, K_bar=K_bar)
     if k_q.is_positive is not True:
         raise SynthesisError(f"{where}: {el.label}: the no-load flow gain K_q = {k_q} is not "
                              "shown positive (check the parameters' assumptions and the "
                              "bond orientation)")
+    # gains, symbols and the spool equations
+    names = dict(params)
+    b = _resolve(graph, B, "the damping B", names)
+    a = _resolve(graph, A, "the pressure-feedback gain A", names)
+    spool = _spool_rows(graph, el, inertia, detector, force)
+    gv, g_2 = _spring_and_g2(graph, b, a, spool[4], gamma_v, g2, names)
+    taken = set(params) | {s.name for s in spool[0].states} | {
+        s.name for s in spool[0].inputs} | {e.name for e in graph.elements} | set(names)
+    taken -= {xv.name, pl.name}
+    syms = tuple(_fresh(graph, n, taken) for n in (
+        command, f"{xv.name}_dot", f"{command}_dot", f"{pl.name}_dot", "w_hat_dot", "Delta",
+        "z", "s"))
+    return _theorem1(graph, v, spool, flow, k_q, xv, spool[2], (b, a, gv, g_2), syms, command)
+
+
+def _theorem1(graph: BondGraph, v: dict, spool: tuple, flow, k_q, xv, x, gains: tuple,
+              syms: tuple, command: str) -> PassifiedValve:
+    """Theorem 1 for the law ``flow`` with gain ``k_q``; ``x`` is the spool state, ``xv`` the
+    law's symbol (both may carry a branch's sign assumption, as for a signed gain)."""
+    where, el, pl, params = _where(graph), v["el"], v["pl"], v["params"]
+    _, p, _, x_rhs, eps, c_u = spool          # x_rhs = p/eps (checked by _spool_rows)
+    b, a, gv, g_2 = gains
+    fx, vel, fxd, pld, what, delta, zs, lap = syms
     k_qbar = _branchwise(flow, lambda v: sympy.cancel(v / xv))
     k_t = _branchwise(flow, lambda v: sympy.cancel((k_q * xv - v) / pl))
     try:
@@ -539,55 +396,6 @@ def passify_valve(graph: BondGraph, *, valve: str, B, A, gamma_v, g2=0,
         kt_reason = ""
     except SynthesisError as exc:
         kt_fact, kt_reason = None, str(exc)
-
-    # gains and symbols
-    names = dict(params)
-    b = _resolve(graph, B, "the damping B", names)
-    a = _resolve(graph, A, "the pressure-feedback gain A", names)
-    # the spool equations
-    causality = assign_causality(graph)
-    eqs = derive_state_equations(graph, causality)
-    p = next((s for s in eqs.states if s.name == inertia.state_name()), None)
-    x = next((s for s in eqs.states if s.name == detector.name), None)
-    u_in = next((s for s in eqs.inputs if s.name == force.name), None)
-    if p is None or x is None or u_in is None:
-        raise SynthesisError(f"{where}: {el.label}: the spool {inertia.label} and its position "
-                             f"{detector.label} must be states and {force.label} an input of "
-                             "the state equations (integral causality)")
-    eps = _mass(graph, el, inertia, p, eqs)
-    row = dict(zip(eqs.states, eqs.rhs))
-    p_rhs, x_rhs = row[p], row[x]
-    c_u = sympy.diff(p_rhs, u_in)
-    if c_u not in (1, -1) or not is_zero(p_rhs - c_u * u_in):
-        raise SynthesisError(f"{where}: {el.label}: the spool momentum obeys d/dt {p} = {p_rhs}; "
-                             f"a bare mass driven by {force.label} gives +-{u_in}")
-    if not is_zero(x_rhs - p / eps):
-        raise SynthesisError(f"{where}: {el.label}: d/dt {x} = {x_rhs} is not the spool "
-                             f"velocity {p}/{eps}")
-    if isinstance(gamma_v, str) and gamma_v == "critical":
-        gv = b / (4 * eps)
-    else:
-        gv = _resolve(graph, gamma_v, "the spring rate gamma_v", names)
-    g_2 = _resolve(graph, g2, "the robustness gain g2", names, nonneg=True)
-    for label, val in (("B", b), ("A", a), ("gamma_v", gv)):
-        if val.is_positive is not True:
-            raise SynthesisError(f"{where}: the passification gain {label} = {val} is not shown "
-                                 "positive; give a positive expression or a parameter with "
-                                 "assume = [\"positive\"]")
-    if g_2.is_nonnegative is not True:
-        raise SynthesisError(f"{where}: the robustness gain g2 = {g_2} is not shown nonnegative")
-
-    taken = set(params) | {s.name for s in eqs.states} | {s.name for s in eqs.inputs} | {
-        e.name for e in graph.elements} | set(names)
-    taken -= {xv.name, pl.name}
-    fx = _fresh(graph, command, taken)
-    vel = _fresh(graph, f"{xv.name}_dot", taken)
-    fxd = _fresh(graph, f"{command}_dot", taken)
-    pld = _fresh(graph, f"{pl.name}_dot", taken)
-    what = _fresh(graph, "w_hat_dot", taken)
-    delta = _fresh(graph, "Delta", taken)
-    zs = _fresh(graph, "z", taken)
-    lap = _fresh(graph, "s", taken)
 
     # Eq 17
     z_expr = vel - (fx - a * pl) / b
@@ -690,8 +498,9 @@ def passify_valve(graph: BondGraph, *, valve: str, B, A, gamma_v, g2=0,
     derived = tuple((p_.symbol, p_.value.value) for p_ in graph.parameters
                     if p_.value is not None and p_.value.value.free_symbols)
     return PassifiedValve(
-        valve=el.name, spool=inertia.name, spool_force=force.name, spool_junction=junction,
-        load_junction=load_junction, law=u_law, source_value=source_value, storage=storage,
+        valve=el.name, spool=v["inertia"].name, spool_force=v["force"].name,
+        spool_junction=v["junction"],
+        load_junction=v["load_junction"], law=u_law, source_value=source_value, storage=storage,
         supply=supply, power_scaling=scale, rate=rate, dissipation=dissipation, flow=flow,
         K_q=k_q, K_qbar=k_qbar, K_t=k_t, kt_fact=kt_fact, kt_reason=kt_reason, K_sp=k_sp,
         transfer_function=tf, critical_gamma_v=gamma_crit, bandwidth=bandwidth,
@@ -699,4 +508,5 @@ def passify_valve(graph: BondGraph, *, valve: str, B, A, gamma_v, g2=0,
         certificate=certificate, robust_certificate=robust, system=system,
         robust_system=robust_system, B=b, A=a, gamma_v=gv, g2=g_2, epsilon=eps, x_v=xv,
         xv_dot=vel, p_spool=p, P_L=pl, F_x=fx, F_x_dot=fxd, P_L_dot=pld, w_hat_dot=what,
-        Delta=delta, z=zs, z_expr=z_expr, s=lap, velocity=p / eps, derived=derived)
+        Delta=delta, z=zs, z_expr=z_expr, s=lap, velocity=p / eps, derived=derived,
+        branch_gains=(k_q, k_q), K_bar=k_q)

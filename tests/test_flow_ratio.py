@@ -111,9 +111,10 @@ def test_nonpositive_area_is_refused():
         flow_ratio_valve(A1, sympy.Symbol("a", real=True), KV, PS)
 
 
-def test_single_rod_passification_is_refused_with_the_reason():
-    """passify_valve names the sign-dependent no-load gain of the single-rod valve."""
+def test_single_rod_passification_uses_both_branch_gains():
+    """passify_valve accepts the single-rod valve with its two no-load gains (K_Q1, K_Q2)."""
     from synthesis.passification import passify_valve
 
-    with pytest.raises(SynthesisError, match="not linear in x_v"):
-        passify_valve(load_model("lever_single_rod_lift"), valve="valve", B=1, A=1, gamma_v=1)
+    pv = passify_valve(load_model("lever_single_rod_lift"), valve="valve", B=1, A=1, gamma_v=1)
+    assert pv.holds
+    assert [str(g) for g in pv.branch_gains] == ["K_Q1", "K_Q2"]
