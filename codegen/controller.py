@@ -337,6 +337,13 @@ class _SX:
         return ca.eq(_reduce(lambda a, c: a + c, [v * zero for v in values]), 0)
 
     @staticmethod
+    def same(p, q) -> bool:
+        """Two path conditions (None: always) are the same SX expression."""
+        if p is None or q is None:
+            return p is None and q is None
+        return bool(ca.is_equal(p, q, 8))
+
+    @staticmethod
     def unique(conds: list) -> list:
         """``conds`` without repeats of the same SX node."""
         out: list = []
@@ -386,6 +393,7 @@ class _Exact:
     nonzero = staticmethod(lambda zero, v: sympy.Float(1, _DPS) if zero else v)
     all_finite = staticmethod(lambda values: all(_Exact.finite(v) for v in values))
     unique = staticmethod(list)
+    same = staticmethod(lambda p, q: p == q)
 
     @staticmethod
     def number(node):
@@ -444,7 +452,7 @@ class _Walker:
         if token in self._seen:
             return
         self._seen.add(token)
-        self.sites.setdefault(flag, []).append(self.b.and_(path, cond))
+        self.sites.setdefault(flag, []).append((path, cond))
 
     def check_finite(self, value, path, key, node) -> None:
         if path is not None:
@@ -687,7 +695,7 @@ def _step(law, backend, y, xc, p, *, group: bool = False):
             if low is not None:
                 flags[name] = low
             continue
-        conds = b.unique(walk.sites.get(name, []))
+        conds = _by_path(b, walk.sites.get(name, []))
         if name == "non_finite" and walk.finite:
             conds = [b.not_(b.all_finite(b.unique(walk.finite)))] + conds
         if conds:
@@ -705,6 +713,24 @@ def _step(law, backend, y, xc, p, *, group: bool = False):
     u = [b.select(singular, zero, v) for v in commands]
     xn = [b.select(singular, old, new) for old, new in zip(xc, raw)]
     return u, xn, flags, guards
+
+
+def _by_path(b, sites: list) -> list:
+    """One condition per distinct path: ``path and (c1 or c2 ...)`` for its sites' cᵢ.
+
+    The same flag as or-ing every ``path_i and c_i``; the inner or of conditions
+    that depend on parameters only is then parameter-only itself (computed once
+    by ``<name>_prepare``), so the step pays one ``and`` and ``or`` per path.
+    """
+    groups: list = []
+    for path, cond in sites:
+        for group in groups:
+            if b.same(group[0], path):
+                group[1].append(cond)
+                break
+        else:
+            groups.append([path, [cond]])
+    return b.unique([b.and_(path, _reduce(b.or_, b.unique(conds))) for path, conds in groups])
 
 
 def _reduce(op, items: list):
