@@ -42,11 +42,14 @@ branch is taken, with the branch's earlier conditions false):
 * ``log_domain`` — ``log`` of an argument ≤ 0 (replaced by 1);
 * ``inverse_trig_domain`` — ``asin``/``acos`` of |argument| > 1 (replaced by 0);
 * ``non_finite`` — a value outside ±DBL_MAX (or NaN): checked for every
-  definition, estimate, state derivative, next state and command, and for
-  every argument of a node that could hide a non-finite value (a comparison,
-  ``sign``, ``Max``/``Min``, ``atan``, ``exp``, 1/x, ...; ``Add``, ``Mul``,
-  positive integer powers, ``Abs``, ``sin``/``cos``/``tan``/``sinh``/``cosh``
-  propagate it to a checked value).
+  estimate, state derivative, next state and command, and for every argument
+  of a node that could hide a non-finite value (a comparison, ``sign``,
+  ``Max``/``Min``, ``atan``, ``exp``, 1/x, ...; ``Add``, ``Mul``, positive
+  integer powers, ``Abs``, ``sin``/``cos``/``tan``/``sinh``/``cosh`` propagate
+  it to a checked value). A definition is not checked itself: its Inf or NaN
+  either propagates to one of those, or stops at a node whose arguments are
+  checked, or sits in a ``Piecewise`` branch that is not taken (and does not
+  matter).
 
 Cheap forms (the same values and flags, fewer operations in the C step): a
 divisor guard is ``d + (d == 0)``; the path-free ``non_finite`` checks are one
@@ -312,15 +315,20 @@ class _SX:
 
     const = staticmethod(ca.SX)
     sqrt = staticmethod(ca.sqrt)
-    not_ = staticmethod(ca.logic_not)
-    or_ = staticmethod(ca.logic_or)
+    # conditions are 0.0/1.0: not, or, and as 1 - a, (a + b > 0), a*b, and an or of
+    # many as one sum > 0 — branch-free in C (CasADi prints || and && as C's
+    # short-circuit operators, i.e. jumps; fmax is a libm call)
+    not_ = staticmethod(lambda a: 1 - a)
+    or_ = staticmethod(lambda a, b: ca.gt(a + b, 0))
+    any_ = staticmethod(lambda conds: conds[0] if len(conds) == 1
+                        else ca.gt(_reduce(lambda a, c: a + c, list(conds)), 0))
     select = staticmethod(ca.if_else)
     finite = staticmethod(lambda v: ca.le(ca.fabs(v), DBL_MAX))
     eq0 = staticmethod(lambda v: ca.eq(v, 0))
     lt0 = staticmethod(lambda v: ca.lt(v, 0))
     le0 = staticmethod(lambda v: ca.le(v, 0))
     absgt1 = staticmethod(lambda v: ca.gt(ca.fabs(v), 1))
-    and_ = staticmethod(lambda a, b: b if a is None else a if b is None else ca.logic_and(a, b))
+    and_ = staticmethod(lambda a, b: b if a is None else a if b is None else a * b)
     #: ``1`` where the flag ``zero`` (0/1) is set, else ``v``: ``v + zero`` is exact (one op).
     nonzero = staticmethod(lambda zero, v: v + zero)
 
@@ -394,6 +402,7 @@ class _Exact:
     all_finite = staticmethod(lambda values: all(_Exact.finite(v) for v in values))
     unique = staticmethod(list)
     same = staticmethod(lambda p, q: p == q)
+    any_ = staticmethod(any)
 
     @staticmethod
     def number(node):
@@ -658,10 +667,7 @@ def _step(law, backend, y, xc, p, *, group: bool = False):
         for k, e in enumerate(law.estimates):
             if k not in signals and e.symbol in d.expr.free_symbols:
                 estimate(k, e)
-        v = walk(d.expr)
-        walk.values[d.symbol] = v
-        if not _is_boolean(d.expr):
-            roots.append((d.symbol, v))
+        walk.values[d.symbol] = walk(d.expr)   # an Inf/NaN here reaches a checked root
     for k, e in enumerate(law.estimates):
         if k not in signals:
             estimate(k, e)
@@ -699,11 +705,11 @@ def _step(law, backend, y, xc, p, *, group: bool = False):
         if name == "non_finite" and walk.finite:
             conds = [b.not_(b.all_finite(b.unique(walk.finite)))] + conds
         if conds:
-            flags[name] = _reduce(b.or_, conds)
+            flags[name] = b.any_(conds)
     guards = (sum(len(v) for v in walk.sites.values()) + len(walk.finite)
               + (len(law.states) if low is not None else 0))
     present = [flags[name] for name in SINGULAR if name in flags]
-    singular = _reduce(b.or_, present) if present else None
+    singular = b.any_(present) if present else None
     if "flywheel_low" in flags and singular is not None:
         flags["flywheel_low"] = b.and_(flags["flywheel_low"], b.not_(singular))
     raw = next_states + signals + [b.const(1.0)]
@@ -730,7 +736,7 @@ def _by_path(b, sites: list) -> list:
                 break
         else:
             groups.append([path, [cond]])
-    return b.unique([b.and_(path, _reduce(b.or_, b.unique(conds))) for path, conds in groups])
+    return b.unique([b.and_(path, b.any_(b.unique(conds))) for path, conds in groups])
 
 
 def _reduce(op, items: list):

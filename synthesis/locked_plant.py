@@ -466,19 +466,28 @@ def _design(b, spec):
     # -- decomposition quantities as definitions (small pieces: derivatives chain) ---------
     df = jet.define
 
-    def dmat(name, m, what):
-        return sympy.Matrix(m.rows, m.cols, lambda i, j: df(
-            f"{name}_{i + 1}{j + 1}", m[i, j], f"{what}[{i + 1},{j + 1}]"))
+    def dmat(name, m, what, symmetric=False):
+        out = sympy.zeros(m.rows, m.cols)
+        for i in range(m.rows):
+            for j in range(m.cols):
+                out[i, j] = out[j, i] if symmetric and j < i else df(
+                    f"{name}_{i + 1}{j + 1}", m[i, j], f"{what}[{i + 1},{j + 1}]")
+        return out
 
     m_mq = a_inv.T * rho * M_m * a_inv
     m_l = (m_mq + M_s).applyfunc(sympy.expand)
-    det_l = df("det_M_L", sympy.expand(_det(m_l)), "det M_L")
-    det_s = df("det_M_s", sympy.expand(_det(M_s)), "det M_s")
-    det_m = df("det_M_m", sympy.expand(_det(M_m)), "det M_m")
-    inv_l = dmat("M_L_inv", _adj(m_l) / det_l, "M_L^-1")
-    inv_s = dmat("M_s_inv", _adj(M_s) / det_s, "M_s^-1")
-    inv_m = dmat("M_m_inv", _adj(M_m) / det_m, "M_m^-1")
-    Psi = dmat("Psi", (a_inv * inv_l * M_s).applyfunc(sympy.expand), "Psi (Eq 14)")
+    # the inertias' entries are definitions, so that the time derivatives of det,
+    # adjugate, inverse and Psi chain through them (Leibniz over products of entries)
+    # instead of differentiating expanded polynomials in the configuration
+    sym_l, sym_s, sym_m = (dmat(n, m, w, symmetric=m.is_symmetric(simplify=False)) for n, m, w in (
+        ("M_L", m_l, "M_L"), ("M_s", M_s, "M_s"), ("M_m", M_m, "M_m")))
+    det_l = df("det_M_L", _det(sym_l), "det M_L")
+    det_s = df("det_M_s", _det(sym_s), "det M_s")
+    det_m = df("det_M_m", _det(sym_m), "det M_m")
+    inv_l = dmat("M_L_inv", _adj(sym_l) / det_l, "M_L^-1", sym_l.is_symmetric(simplify=False))
+    inv_s = dmat("M_s_inv", _adj(sym_s) / det_s, "M_s^-1", sym_s.is_symmetric(simplify=False))
+    inv_m = dmat("M_m_inv", _adj(sym_m) / det_m, "M_m^-1", sym_m.is_symmetric(simplify=False))
+    Psi = dmat("Psi", a_inv * inv_l * sym_s, "Psi (Eq 14)")
     aPsi = a * Psi
     M = sympy.diag(rho * M_m, M_s)
     c_all = list(c_m) + list(c_s)
@@ -510,7 +519,7 @@ def _design(b, spec):
     # -- accelerations: slave from its row, master from the shape law (M_E E'' = ...) -----------
     a_s = sympy.Matrix([df(f"acc_s_{i + 1}", e, f"slave acceleration {i + 1}")
                         for i, e in enumerate(inv_s * (f_s - C_s * v_s))])
-    M_E_inv = dmat("M_E_inv", a * inv_m * a.T * m_l * inv_s / rho, "M_E^-1")
+    M_E_inv = dmat("M_E_inv", a * inv_m * a.T * sym_l * inv_s / rho, "M_E^-1")
     C_E = dmat("C_E", Kb.T * (M * Kd + C * Kb), "C_E = K^T(M K' + C K)")
     E_dd = -M_E_inv * ((C_E + B_E) * Ed + K_E * E)
     E_dd = sympy.Matrix([df(f"E_ddot_{i + 1}", e, f"shape acceleration {i + 1} (Eq 19)")
