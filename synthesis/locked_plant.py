@@ -98,6 +98,7 @@ from .locked_steps import (PairDecomposition, ShapeCoordinationLaw, _adj, _chris
                            _velocity_map)
 from .measurement import in_measured
 from .locked_plant_check import check_closed_loop
+from .locked_certificate import certify_locked_design
 
 __all__ = ["LockedPlantDesign", "locked_plant_step"]
 
@@ -698,6 +699,7 @@ def locked_plant_step(b, spec):
         locked_force=IM(x["M_L"] * x["inv_s"] * x["z"]), C_F=IM(x["C_F_inv"].inv()),
         gains=laws["gains"], law=IM(laws["law"]), signal_derivatives=tuple(signals),
         desired=laws["desired"], verified=verified)
+    b.certificate = certify_locked_design(b, x, laws, verified, name=spec.name)
     for i, zi in enumerate(x["z"]):
         b.results[f"{spec.name}.z_{i + 1}"] = zi
     b.results[f"{spec.name}.signal_derivatives"] = sympy.Tuple(*signals)

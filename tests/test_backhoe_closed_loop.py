@@ -13,26 +13,16 @@ coordination error E_i = alpha_i q_i - x_i from the joystick and cylinder
 positions, the obstacle force, the fault flags.
 """
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from bondgraph import load_model, loads_model
 from bondgraph.parameters import parameter_values
 from codegen.closed_loop import synthesized_controller
 from codegen.simulate import simulate
-from synthesis import synthesize
+from backhoe_laws import backhoe_law, backhoe_model
 
 _RUNS: dict = {}
-
-
-def _model(order: int):
-    """backhoe_2dof with ``order`` in its [control.locked] table."""
-    path = Path(load_model("backhoe_2dof").source)
-    text = path.read_text()
-    assert text.count("\norder = 4\n") == 1
-    return loads_model(text.replace("\norder = 4\n", f"\norder = {order}\n"), source=str(path))
 
 
 @pytest.fixture(scope="module")
@@ -40,8 +30,7 @@ def dig(tmp_path_factory):
     """``dig(order)``: (graph, run) of the scenario ``dig`` with that locked-system design."""
     def get(order):
         if order not in _RUNS:
-            g = _model(order)
-            law = synthesize(g)
+            g, law = backhoe_model(order), backhoe_law(order)
             root = tmp_path_factory.mktemp(f"backhoe_order{order}")
             setup = synthesized_controller(law, g, root / "c")
             _RUNS[order] = g, simulate(
