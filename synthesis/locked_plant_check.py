@@ -161,6 +161,8 @@ class _Taylor:
             return any(self.truth(a) for a in c.args)
         if isinstance(c, sympy.Not):
             return not self.truth(c.args[0])
+        if isinstance(c, sympy.ITE):
+            return self.truth(c.args[1] if self.truth(c.args[0]) else c.args[2])
         if isinstance(c, sympy.core.relational.Relational):
             lhs, rhs = self(c.lhs).lead, self(c.rhs).lead
             if abs(lhs - rhs) <= 1e-9 * max(abs(lhs), abs(rhs), 1e-300):
@@ -224,6 +226,20 @@ def _active_roots(expr, point, out):
         _active_roots(a, point, out)
 
 
+def _branch_at(expr, point):
+    """``expr`` with every Piecewise replaced by its branch active at ``point``."""
+    pieces = {pw: next(e for e, c in pw.args if bool(c.xreplace(point)))
+              for pw in expr.atoms(sympy.Piecewise)}
+    return expr.xreplace(pieces) if pieces else expr
+
+
+def _affine_in(expr, s) -> bool:
+    try:
+        return sympy.degree(expr, s) == 1
+    except sympy.PolynomialError:
+        return False
+
+
 def _square_roots(rhs, state0, params, rng) -> dict:
     """Move one state per active sqrt argument so that it is a rational square; the roots."""
     at = {**params, **state0}
@@ -234,8 +250,13 @@ def _square_roots(rhs, state0, params, rng) -> dict:
     roots = {}
     for arg in sorted(args, key=str):
         inner = arg.args[0] if arg.func is sympy.Abs else arg
+        # a state a Piecewise condition reads is not moved (its branch could flip);
+        # the other Piecewise nodes are their branch at the point
+        held = set().union(*[c.free_symbols for pw in inner.atoms(sympy.Piecewise)
+                             for _, c in pw.args])
+        inner = _branch_at(inner, at)
         free = [s for s in sorted(inner.free_symbols & set(state0), key=str)
-                if s not in moved and sympy.degree(inner, s) == 1]
+                if s not in moved and s not in held and _affine_in(inner, s)]
         if not free:
             raise SynthesisError(f"internal error: the exact check needs each sqrt argument "
                                  f"affine in a state no other argument was solved for; {arg} "
