@@ -23,7 +23,25 @@ from pathlib import Path
 import bondgraph
 from bondgraph import BondGraph, BondGraphError, ModelError, ValidationError
 
-__all__ = ["model_command", "is_directory", "load_model", "error_lines"]
+__all__ = ["model_command", "is_directory", "load_model", "error_lines", "positive_int"]
+
+
+def positive_int(text: str) -> int:
+    """argparse type of a count: an integer >= 1 (a usage error otherwise, exit status 2).
+
+    >>> positive_int("3")
+    3
+    >>> positive_int("0")
+    Traceback (most recent call last):
+    argparse.ArgumentTypeError: expected an integer >= 1, got '0'
+    """
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
 
 
 def model_command(subparsers, name: str, help_text: str, *,

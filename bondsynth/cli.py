@@ -25,7 +25,7 @@ from typing import Sequence
 import bondgraph
 from bondsynth import _args
 from bondgraph import BondGraph, BondGraphError
-from bondsynth._args import load_model
+from bondsynth._args import load_model, positive_int
 
 __all__ = ["main", "build_parser", "summary"]
 
@@ -73,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      "dW/dt - s = -psi^T R psi + ...), or print a "
                                      "counterexample and exit 1")
     verify.add_argument("--latex", action="store_true", help="print LaTeX")
-    verify.add_argument("--samples", type=int, default=2000, metavar="N",
+    verify.add_argument("--samples", type=positive_int, default=2000, metavar="N",
                         help="points tried by the counterexample search (default 2000)")
     verify.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
     verify.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
@@ -312,8 +312,6 @@ def _cmd_verify(args) -> int:
     from synthesis import verify_model
 
     graph = load_model(args.model)
-    if args.samples < 1:
-        raise SystemExit("bondsynth verify: error: --samples must be at least 1")
 
     def progress(message: str) -> None:
         print(f"verify: {message}", file=sys.stderr, flush=True)

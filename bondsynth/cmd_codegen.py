@@ -30,7 +30,7 @@ import argparse
 import json
 import sys
 
-from bondsynth._args import model_command
+from bondsynth._args import model_command, positive_int
 
 __all__ = ["add_parser", "run"]
 
@@ -46,7 +46,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="rewrite the files even when manifest.json says they are up to date")
     p.add_argument("--no-build", action="store_true",
                    help="only write the files: do not build or validate")
-    p.add_argument("--samples", type=int, default=200, metavar="N",
+    p.add_argument("--samples", type=positive_int, default=200, metavar="N",
                    help="random points of the validation (default 200)")
     p.add_argument("--seed", type=int, default=0, help="seed of the validation (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
@@ -59,10 +59,6 @@ def run(args: argparse.Namespace) -> int:
     from bondsynth._args import load_model
     from codegen import build_controller, validate_controller, write_controller
     from synthesis import synthesize
-
-    if args.samples < 1:
-        print("bondsynth codegen: error: --samples must be at least 1", file=sys.stderr)
-        raise SystemExit(2)
 
     def progress(message: str) -> None:
         if not args.quiet:

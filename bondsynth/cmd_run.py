@@ -22,7 +22,7 @@ import json
 import sys
 from pathlib import Path
 
-from bondsynth._args import load_model, model_command
+from bondsynth._args import load_model, model_command, positive_int
 
 __all__ = ["add_parser", "run"]
 
@@ -36,7 +36,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="output folder (default: out/<model>)")
     p.add_argument("--scenario", action="append", metavar="NAME",
                    help="scenario to simulate (repeat; default: all)")
-    p.add_argument("--samples", type=int, default=50, metavar="N",
+    p.add_argument("--samples", type=positive_int, default=50, metavar="N",
                    help="points for validating the compiled controller (default 50)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(handler=run)
@@ -47,8 +47,6 @@ def run(args: argparse.Namespace) -> int:
     """Run ``bondsynth run``; 0 when the certificate holds and validation passed, else 1."""
     from codegen.report import run_pipeline
 
-    if args.samples < 1:
-        raise SystemExit("bondsynth run: error: --samples must be at least 1")
     graph = load_model(args.model)
     out = Path(args.output) if args.output else Path("out") / graph.name
 

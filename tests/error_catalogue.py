@@ -511,7 +511,7 @@ CASES: tuple[Case, ...] = (
        "error: ./: is a directory; expected a model file (.toml) or an embedded model name"),
     _c("bad-samples", "Command line", "a sample count below one", [],
        "verify MODEL --samples 0",
-       "bondsynth verify: error: --samples must be at least 1"),
+       "bondsynth verify: error: argument --samples: expected an integer >= 1, got '0'", status=2),
     _c("inverse-unknown-output", "Command line", "an inversion for an output the model "
        "does not declare", [], "inverse MODEL --output ghost --input F",
        ("error: model.toml: unknown output 'ghost'; the outputs of 'tiny' are v "

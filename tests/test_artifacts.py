@@ -193,12 +193,12 @@ def test_cli_codegen_writes_builds_and_validates(tmp_path, capsys):
     assert "reused (manifest matches)" in text and "validation" not in text
 
 
-def test_cli_codegen_usage_error(tmp_path):
-    """--samples 0 is a usage error (exit status 2)."""
-    args = _parser().parse_args(["codegen", MODELS[1], "-o", str(tmp_path), "--samples", "0"])
+def test_cli_codegen_usage_error(tmp_path, capsys):
+    """--samples 0 is a usage error (exit status 2) naming the argument."""
     with pytest.raises(SystemExit) as info:
-        run(args)
+        _parser().parse_args(["codegen", MODELS[1], "-o", str(tmp_path), "--samples", "0"])
     assert info.value.code == 2
+    assert "argument --samples: expected an integer >= 1, got '0'" in capsys.readouterr().err
 
 
 def test_validation_reports_errors_as_numbers(built):
