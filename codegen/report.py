@@ -112,7 +112,8 @@ class RunReport:
             if m.get("audit_min") is not None:
                 audit = m["audit_min"]
                 verdict = ("(>= 0)" if audit >= 0 else
-                           "(< 0; no certified storage: the audit is min ∫s dt, W = 0)"
+                           "(< 0; no certified storage for the declared supply: the audit is "
+                           "min ∫s dt, W = 0, not a check of the certificate)"
                            if m.get("storage") is None else "(< 0)")
                 parts.append(f"audit min {audit:.4g} J {verdict}, D min "
                              f"{m['dissipated_min']:.3g} J")
@@ -327,7 +328,15 @@ def _markdown(graph, law, eqs, result: RunReport, report, artifacts) -> str:
                          + f" | {agree} |")
         lines += ["", "The passivity audit is min over t of ∫₀ᵗ s dt + W(0) with W the "
                   "certified storage; D = ∫ s dt − (W − W(0)) is the energy dissipated "
-                  "(negative values are the sampling defect of the 1 kHz controller).", ""]
+                  "(negative values are the sampling defect of the 1 kHz controller)."]
+        unaudited = [n for n, m in result.metrics.items()
+                     if m.get("audit_min") is not None and m.get("storage") is None]
+        if unaudited:
+            lines.append(f"For {', '.join(unaudited)} no certified storage for the declared "
+                         "supply s is audited (W = 0): the law has no certificate, or its "
+                         "certificate bounds another supply (see its scope in the synthesis "
+                         "output); the audit column is then min ∫s dt, which need not stay ≥ 0.")
+        lines.append("")
         for name, files in report.files.items():
             lines.append(f"### {name}")
             lines.append("")

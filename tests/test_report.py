@@ -133,7 +133,7 @@ def test_summary_gives_every_axis_and_flags_an_uncertified_negative_audit(tmp_pa
     line = next(x for x in report.summary().splitlines() if "scenario dig" in x)
     assert "E1(0) = 0.002, below 10% after 0.199 s, RMS 4.7e-06" in line
     assert "E2(0) = -0.001, below 10% after never" in line
-    assert "audit min -1.05 J (< 0; no certified storage" in line
+    assert "audit min -1.05 J (< 0; no certified storage for the declared supply" in line
     certified = RunReport(model="m", directory=Path(tmp_path), stages=(), certificate=True,
                           validation=report.validation, step_ns={},
                           metrics={"dig": {**m, "storage": "W", "audit_min": 3.0}})
