@@ -694,11 +694,24 @@ def _locked_balance(design) -> bool:
     return _zero(hdot - (v.T * u - z.T * KT * z - z2.T * om_bar * z2)[0])
 
 
+def _locked_certificate(law) -> tuple[str, bool]:
+    """The law's locked-loop certificate (synthesis.locked_certificate): text and recheck."""
+    cert = law.certificate
+    if cert is None or not hasattr(cert, "scope"):
+        return "the law has no locked-loop certificate", False
+    return (f"the closed-loop certificate (desired locked system + shape system, storage "
+            f"H_L + W_E, supply v_Lᵀu_ext) re-checks: {cert.recheck()}; not covered: "
+            f"{'; '.join(cert.scope)}", cert.recheck() is True)
+
+
 def sym_locked4(seeds):
-    design = _step(seeds.law(BACKHOE), "locked")
+    law = seeds.law(BACKHOE)
+    design = _step(law, "locked")
+    text, holds = _locked_certificate(law)
     return ("proved here: Eq 28/29 (Ḣ_L) follows from the desired system Eq 21 with the step's "
-            f"K_Q, K_T, Γ, Ω; the step checked Eq 21 along the plant: {design.verified}",
-            _locked_balance(design))
+            f"K_Q, K_T, Γ, Ω; the step checked Eq 21 along the plant: {design.verified}; "
+            f"{text} (the law is Eq 26/27 on the paper's linear 1-DOF valve: "
+            "tests/test_locked_eq27.py)", _locked_balance(design) and holds)
 
 
 def _locked_forces(seeds, model):
@@ -730,9 +743,11 @@ def _order2(seeds) -> str:
 
 
 def sym_locked2(seeds):
-    design = _step(seeds.law(_order2(seeds)), "locked")
+    law = seeds.law(_order2(seeds))
+    design = _step(law, "locked")
     gains = ", ".join(f"{k} = {v}" for k, v in design.gains.items())
-    return f"stated by the step (gains {gains}): {design.verified}", None
+    text, holds = _locked_certificate(law)
+    return f"stated by the step (gains {gains}): {design.verified}; {text}", holds
 
 
 def sim_locked2(seeds):
