@@ -393,6 +393,17 @@ def _symbol(library: ctypes.CDLL, path: Path, function: str, symbol: str):
                            f"code that defines the function '{function}'?") from None
 
 
+def _work_sizes(library: ctypes.CDLL, path: Path, function: str) -> tuple[int, int, int, int]:
+    """``(sz_arg, sz_res, sz_iw, sz_w)`` of a CasADi C function, from its ``<function>_work``."""
+    work = _symbol(library, path, function, f"{function}_work")
+    work.restype = ctypes.c_int
+    work.argtypes = [ctypes.POINTER(_CASADI_INT)] * 4
+    sz = [_CASADI_INT() for _ in range(4)]
+    if work(*[ctypes.byref(v) for v in sz]) != 0:
+        raise CodegenError(f"{path.name}: {function}_work failed")
+    return tuple(int(v.value) for v in sz)
+
+
 class CompiledFunction:
     """A generated C function loaded from a shared library (see :func:`load`).
 
@@ -414,13 +425,7 @@ class CompiledFunction:
         fn.restype = ctypes.c_int
         fn.argtypes = [ctypes.POINTER(_REAL_P), ctypes.POINTER(_REAL_P),
                        ctypes.POINTER(_CASADI_INT), _REAL_P, ctypes.c_int]
-        work = self._symbol(f"{name}_work")
-        work.restype = ctypes.c_int
-        work.argtypes = [ctypes.POINTER(_CASADI_INT)] * 4
-        sz = [_CASADI_INT() for _ in range(4)]
-        if work(*[ctypes.byref(v) for v in sz]) != 0:
-            raise CodegenError(f"{path.name}: {name}_work failed")
-        sz_arg, sz_res, sz_iw, sz_w = (int(v.value) for v in sz)
+        sz_arg, sz_res, sz_iw, sz_w = _work_sizes(library, path, name)
         self._inputs = [np.zeros(r * c) for r, c in self.input_shapes]
         self._outputs = [np.zeros(r * c) for r, c in self.output_shapes]
         self._iw = np.zeros(max(sz_iw, 1), dtype=np.longlong)

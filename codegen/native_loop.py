@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from .cbuild import GeneratedCode, build_shared, dynamic_memory_calls, generate_c
+from .cbuild import GeneratedCode, build_shared, dynamic_memory_calls, generate_c, _work_sizes
 from .errors import CodegenError
 from .plant import plant_measure, rk4_substep
 
@@ -227,13 +227,7 @@ class _ControllerEntry:
         library = ctypes.CDLL(str(Path(compiled.path).resolve()))
         name = compiled.name
         self.fn = ctypes.cast(getattr(library, name), ctypes.c_void_p)
-        work = getattr(library, f"{name}_work")
-        work.restype = ctypes.c_int
-        work.argtypes = [ctypes.POINTER(_INT)] * 4
-        sz = [_INT() for _ in range(4)]
-        if work(*[ctypes.byref(v) for v in sz]) != 0:
-            raise CodegenError(f"{compiled.path}: {name}_work failed")
-        sz_arg, sz_res, sz_iw, sz_w = (int(v.value) for v in sz)
+        sz_arg, sz_res, sz_iw, sz_w = _work_sizes(library, Path(compiled.path), name)
         self.arg = (_REAL_P * max(sz_arg, 3))()
         self.res = (_REAL_P * max(sz_res, 3))()
         self.iw = np.zeros(max(sz_iw, 1), dtype=np.longlong)
